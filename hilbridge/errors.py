@@ -1,0 +1,70 @@
+"""One exception root for the project; children also inherit the matching builtin.
+
+Catch ``HilbridgeError`` to catch everything the project raises on purpose; catch the builtin
+(``ValueError``, ``TimeoutError``, ...) where generic code expects it.
+"""
+
+from __future__ import annotations
+
+
+class HilbridgeError(Exception):
+    """Root of every error hilbridge raises on purpose."""
+
+
+class ConfigError(HilbridgeError, ValueError):
+    """A configuration file is missing a key, has an unknown key, or a bad value.
+
+    The message always names the file and the dotted key path.
+    """
+
+    def __init__(self, message: str, *, path: str | None = None, key: str | None = None):
+        self.path = path
+        self.key = key
+        where = ""
+        if path:
+            where += f"{path}"
+        if key:
+            where += f": {key}" if where else key
+        super().__init__(f"{where}: {message}" if where else message)
+
+
+class NonFiniteSignalError(HilbridgeError, FloatingPointError):
+    """A NaN or inf appeared in a named signal; the run stops."""
+
+    def __init__(self, signal: str, value: object, *, cycle: int | None = None):
+        self.signal = signal
+        self.cycle = cycle
+        at = f" at cycle {cycle}" if cycle is not None else ""
+        super().__init__(f"non-finite value in signal '{signal}'{at}: {value!r}")
+
+
+class ProtocolError(HilbridgeError, ValueError):
+    """A frame or payload does not follow the CANopen protocol as documented."""
+
+
+class SdoAbortError(HilbridgeError, IOError):
+    """An SDO transfer was aborted (by the peer or locally); names node, object and abort code."""
+
+    def __init__(self, node_id: int, index: int, subindex: int, code: int, text: str = ""):
+        self.node_id = node_id
+        self.index = index
+        self.subindex = subindex
+        self.code = code
+        msg = f"node {node_id}: SDO abort 0x{code:08X} on 0x{index:04X}:{subindex:02X}"
+        super().__init__(f"{msg} ({text})" if text else msg)
+
+
+class BusTimeoutError(HilbridgeError, TimeoutError):
+    """An expected frame did not arrive before its deadline."""
+
+
+class DriveFaultError(HilbridgeError, RuntimeError):
+    """A drive reported a fault (CiA 402 Fault state or EMCY)."""
+
+
+class BusLoadError(HilbridgeError, ValueError):
+    """A PDO layout cannot fit the bus at the configured rate."""
+
+
+class BringUpError(HilbridgeError, RuntimeError):
+    """Node discovery, identity check, configuration or enabling failed."""
