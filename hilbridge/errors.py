@@ -68,3 +68,16 @@ class BusLoadError(HilbridgeError, ValueError):
 
 class BringUpError(HilbridgeError, RuntimeError):
     """Node discovery, identity check, configuration or enabling failed."""
+
+
+class SdoTimeoutError(SdoAbortError, BusTimeoutError):
+    """An SDO server did not answer in time; the client aborted with 0x05040000 (node, object named)."""
+
+
+class NodeFaultError(DriveFaultError):
+    """A drive fault of a named node, with its error code (EMCY code, or None if only the statusword said so)."""
+
+    def __init__(self, node_id: int, code: int | None, message: str):
+        self.node_id = node_id
+        self.code = code
+        super().__init__(message)

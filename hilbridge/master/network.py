@@ -1,0 +1,195 @@
+"""The master's side of the bus: one python-can ``Notifier`` and routing of frames by COB-ID.
+
+The ``Network`` owns neither the bus (it is injected; whoever built it shuts it down) nor any
+global state. It owns the notifier thread, the periodic tasks it started and the recorder, and
+releases all three in :meth:`Network.close`.
+
+Every frame goes through one lock, sent and received alike: received frames are recorded and
+then handed to the subscribers of their COB-ID while the lock is held, and a sent frame is put
+on the bus and recorded under the same lock. The log therefore has the frames in the order the
+master handled them, which makes the replay rebuild exactly the per-cycle grouping of the run.
+Subscriber callbacks run on the notifier thread and must only store the frame (no I/O).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import can
+
+from hilbridge.errors import HilbridgeError
+from hilbridge.protocol.frames import Frame, from_message, to_message
+
+from .recording import FrameRecorder
+
+log = logging.getLogger(__name__)
+
+#: A subscriber gets the frame and its receive time (s, python-can timestamp of the bus).
+Subscriber = Callable[[Frame, float], None]
+
+
+@dataclass(slots=True)
+class NetworkCounters:
+    """What the network saw that no subscriber wanted or could parse (diagnostics only)."""
+
+    received: int = 0
+    sent: int = 0
+    foreign: int = 0  # error, remote, 29-bit frames: not part of this protocol
+    unrouted: int = 0  # valid frames with no subscriber
+    callback_errors: int = 0
+
+
+class Network:
+    """Routes received frames by COB-ID to subscribers and sends frames, recording both ways.
+
+    Args:
+        bus: an open python-can bus (virtual, socketcan, ... or a scripted fake in tests).
+        recorder: optional candump recorder that receives every frame sent and received.
+        poll_s: receive timeout of the notifier thread (s); bounds how long ``close`` waits.
+    """
+
+    def __init__(self, bus: can.BusABC, *, recorder: FrameRecorder | None = None, poll_s: float = 0.05):
+        self.bus = bus
+        self.recorder = recorder
+        self.counters = NetworkCounters()
+        self._poll_s = poll_s
+        self._lock = threading.RLock()
+        self._subscribers: dict[int, list[Subscriber]] = {}
+        self._notifier: can.Notifier | None = None
+        self._tasks: list[can.broadcastmanager.CyclicSendTaskABC] = []
+        self._closed = False
+        self.last_callback_error: BaseException | None = None
+
+    # --- life cycle -------------------------------------------------------------------------
+    def start(self) -> "Network":
+        """Start the notifier thread; returns self so that ``with Network(bus).start():`` works."""
+        if self._closed:
+            raise HilbridgeError("network already closed")
+        if self._notifier is None:
+            self._notifier = can.Notifier(self.bus, [self._on_message], timeout=self._poll_s)
+        return self
+
+    def close(self) -> None:
+        """Stop the periodic tasks and the notifier, flush and close the recorder; idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        for task in self._tasks:
+            self._stop_task(task)
+        self._tasks.clear()
+        if self._notifier is not None:
+            self._notifier.stop(timeout=max(1.0, 10 * self._poll_s))
+            self._notifier = None
+        with self._lock:
+            if self.recorder is not None:
+                self.recorder.close()
+
+    def __enter__(self) -> "Network":
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    # --- routing ----------------------------------------------------------------------------
+    def subscribe(self, cob_id: int, callback: Subscriber) -> None:
+        """Call ``callback(frame, timestamp_s)`` for every received frame with this COB-ID."""
+        with self._lock:
+            self._subscribers.setdefault(cob_id, []).append(callback)
+
+    def unsubscribe(self, cob_id: int, callback: Subscriber) -> None:
+        with self._lock:
+            subs = self._subscribers.get(cob_id, [])
+            if callback in subs:
+                subs.remove(callback)
+
+    def _on_message(self, msg: can.Message) -> None:
+        # Runs on the notifier thread: must never raise (the notifier would die silently).
+        if not msg.is_rx:
+            return  # our own frame echoed back (receive_own_messages); recorded on send already
+        with self._lock:
+            if self.recorder is not None:
+                self.recorder.write(msg)
+            self.counters.received += 1
+            try:
+                frame = from_message(msg)
+            except HilbridgeError:
+                self.counters.foreign += 1
+                return
+            subs = self._subscribers.get(frame.cob_id)
+            if not subs:
+                self.counters.unrouted += 1
+                return
+            stamp = msg.timestamp if msg.timestamp else time.time()
+            for callback in tuple(subs):
+                try:
+                    callback(frame, stamp)
+                except Exception as exc:  # noqa: BLE001 - keep the notifier alive, report below
+                    self.counters.callback_errors += 1
+                    self.last_callback_error = exc
+                    log.exception("subscriber of 0x%03X failed", frame.cob_id)
+
+    # --- sending ----------------------------------------------------------------------------
+    def send(self, frame: Frame, *, before_send: Callable[[], None] | None = None) -> None:
+        """Put one frame on the bus and record it (``T``).
+
+        ``before_send`` runs under the routing lock right before the frame goes out: the cycle
+        uses it to open the collection window of a SYNC so that no reply can slip in between.
+        """
+        if self._closed:
+            raise HilbridgeError(f"network closed, cannot send {frame}")
+        msg = to_message(frame, timestamp=time.time())
+        msg.is_rx = False
+        with self._lock:
+            if before_send is not None:
+                before_send()
+            self.bus.send(msg)
+            self.counters.sent += 1
+            if self.recorder is not None:
+                self.recorder.write(msg)
+
+    def send_periodic(self, frame: Frame, period_s: float) -> can.broadcastmanager.CyclicSendTaskABC:
+        """Send ``frame`` every ``period_s`` seconds with python-can's cyclic task (recorded too).
+
+        The task is stopped by :meth:`stop_periodic` or :meth:`close`.
+        """
+        if self._closed:
+            raise HilbridgeError(f"network closed, cannot start periodic {frame}")
+        msg = to_message(frame)
+        msg.is_rx = False
+        task = self.bus.send_periodic(msg, period_s, store_task=False, modifier_callback=self._record_periodic)
+        self._tasks.append(task)
+        return task
+
+    def stop_periodic(self, task: can.broadcastmanager.CyclicSendTaskABC) -> None:
+        if task in self._tasks:
+            self._tasks.remove(task)
+        self._stop_task(task)
+
+    def _record_periodic(self, msg: can.Message) -> None:
+        # python-can calls this right before each periodic send; stamp it like a send
+        msg.timestamp = time.time()
+        with self._lock:
+            self.counters.sent += 1
+            if self.recorder is not None:
+                self.recorder.write(msg)
+
+    @staticmethod
+    def _stop_task(task: can.broadcastmanager.CyclicSendTaskABC) -> None:
+        task.stop()
+        thread = getattr(task, "thread", None)  # ThreadBasedCyclicSendTask does not join on stop
+        if isinstance(thread, threading.Thread) and thread is not threading.current_thread():
+            thread.join(timeout=2.0)
+
+    def flush(self) -> None:
+        """Flush the recorder (the cycle calls this once per cycle)."""
+        with self._lock:
+            if self.recorder is not None:
+                self.recorder.flush()

@@ -1,0 +1,125 @@
+"""Scripted SDO and NMT conversations, byte for byte against CiA 301 (no bus)."""
+
+from __future__ import annotations
+
+import pytest
+
+from hilbridge.errors import SdoAbortError, SdoTimeoutError
+from hilbridge.master.network import Network
+from hilbridge.master.nmt import NmtMaster
+from hilbridge.master.sdo_client import SdoClient
+from hilbridge.protocol.constants import NmtCommand
+
+from .scripted import ScriptedBus, rx, tx
+
+N = 3
+RX, TX = 0x600 + N, 0x580 + N
+
+
+def run(script, fn, *, timeout_s=0.3):
+    with ScriptedBus(script) as bus, Network(bus) as net:
+        sdo = SdoClient(net, N, timeout_s=timeout_s)
+        try:
+            return fn(sdo)
+        finally:
+            sdo.close()
+            bus.assert_done()
+
+
+def test_expedited_upload_u32():
+    script = [tx(RX, "4000100000000000"), rx(TX, "4300100092010200")]
+    assert run(script, lambda s: s.read_uint(0x1000, 0)) == 0x00020192
+
+
+def test_expedited_upload_u16_and_signed():
+    script = [tx(RX, "4041600000000000"), rx(TX, "4B41600037020000"),
+              tx(RX, "4022200000000000"), rx(TX, "4B222000FEFF0000")]
+    assert run(script, lambda s: (s.read_uint(0x6041), s.read_int(0x2022))) == (0x0237, -2)
+
+
+def test_expedited_download_sizes():
+    script = [
+        tx(RX, "2F6060000A000000"), rx(TX, "6060600000000000"),
+        tx(RX, "2B72600088130000"), rx(TX, "6072600000000000"),
+        tx(RX, "2300141A83010080"), rx(TX, "6000141A00000000"),
+    ]
+    def go(s):
+        s.write_uint(0x6060, 0, 10, 1)
+        s.write_uint(0x6072, 0, 5000, 2)
+        s.write_uint(0x1400, 0x1A, 0x80000183, 4)
+    run(script, go)
+
+
+def test_segmented_upload_device_name():
+    name = b"hilbridge joint"  # 15 bytes: segments of 7, 7, 1
+    script = [
+        tx(RX, "4008100000000000"), rx(TX, "410810000F000000"),
+        tx(RX, "6000000000000000"), rx(TX, "00" + name[:7].hex()),
+        tx(RX, "7000000000000000"), rx(TX, "10" + name[7:14].hex()),
+        tx(RX, "6000000000000000"), rx(TX, "0D" + name[14:].hex() + "000000000000"),
+    ]
+    assert run(script, lambda s: s.upload(0x1008, 0)) == name
+
+
+def test_segmented_download():
+    data = bytes(range(1, 11))  # 10 bytes: 7 + 3
+    script = [
+        tx(RX, "210020000A000000"), rx(TX, "6000200000000000"),
+        tx(RX, "00" + data[:7].hex()), rx(TX, "2000000000000000"),
+        tx(RX, "19" + data[7:].hex() + "00000000"), rx(TX, "3000000000000000"),
+    ]
+    run(script, lambda s: s.download(0x2000, 0, data))
+
+
+def test_server_abort_names_node_object_code():
+    script = [tx(RX, "4034120500000000"), rx(TX, "8034120500000206")]
+    with pytest.raises(SdoAbortError) as info:
+        run(script, lambda s: s.upload(0x1234, 5))
+    e = info.value
+    assert (e.node_id, e.index, e.subindex, e.code) == (N, 0x1234, 5, 0x06020000)
+    assert "node 3" in str(e) and "0x1234:05" in str(e) and "0x06020000" in str(e)
+    assert "does not exist" in str(e)
+
+
+def test_wrong_toggle_aborts_locally():
+    script = [
+        tx(RX, "4008100000000000"), rx(TX, "410810000F000000"),
+        tx(RX, "6000000000000000"), rx(TX, "10" + b"abcdefg".hex()),  # toggle 1 instead of 0
+        tx(RX, "8008100000000305"),  # client abort, 0x05030000 toggle bit
+    ]
+    with pytest.raises(SdoAbortError) as info:
+        run(script, lambda s: s.upload(0x1008, 0))
+    assert info.value.code == 0x05030000
+
+
+def test_timeout_sends_abort_and_raises():
+    script = [tx(RX, "4000100000000000"), tx(RX, "8000100000000405")]
+    with pytest.raises(SdoTimeoutError) as info:
+        run(script, lambda s: s.upload(0x1000, 0), timeout_s=0.05)
+    assert isinstance(info.value, TimeoutError)
+    assert info.value.node_id == N and info.value.index == 0x1000
+
+
+def test_answer_to_other_object_is_rejected():
+    script = [tx(RX, "4000100000000000"), rx(TX, "4318100001000000"),
+              tx(RX, "8000100001000405")]  # 0x05040001 command specifier, LE
+    with pytest.raises(SdoAbortError):
+        run(script, lambda s: s.upload(0x1000, 0))
+
+
+def test_nmt_commands_and_bootup_wait():
+    script = [
+        tx(0x000, "8200"), rx(0x701, "00"), rx(0x702, "00"),
+        tx(0x000, "0102"), rx(0x702, "05"),
+        tx(0x000, "8001"),
+    ]
+    with ScriptedBus(script) as bus, Network(bus) as net:
+        nmt = NmtMaster(net, [1, 2])
+        nmt.command(NmtCommand.RESET_COMMUNICATION)
+        assert nmt.wait_bootup([1, 2], 1.0) == {1, 2}
+        nmt.command(NmtCommand.START, 2)
+        assert nmt.wait_state(2, 5, 1.0)
+        nmt.command(NmtCommand.PRE_OPERATIONAL, 1)
+        assert nmt.wait_bootup([3], 0.02) == frozenset()
+        nmt.close()
+        bus.assert_done()
