@@ -1,0 +1,86 @@
+# Joints 2 and 4 of the DLR light-weight robot in the vertical plane, with an unknown 5.1 kg load:
+# the experiment of section 6 of the paper (../shared/paper). Every number: source or "assumed".
+# Frames: joint axes along z; each link points along its joint frame's x; the world x axis points
+# up, so q = 0 is the outstretched (upright) configuration of the paper and gravity is along -x.
+robot:
+  name: dlr-lwr-joints-2-4
+  gravity_m_per_s2: [-9.81, 0.0, 0.0]
+  joints:
+    - name: joint2
+      stiffness_nm_per_rad: 1.0e4        # assumed: order of harmonic-drive joints with torque sensors (NOTES.md)
+      motor_inertia_kg_m2: 4.447         # 1.737109e-4 kg m^2 rotor (iiwa7 SDF drake:rotor_inertia) * 160^2
+      gear_ratio: 160                    # Ott 2008, Table A.2 (via RobotLocomotion/models iiwa_description/README.md)
+      torque_limit_nm: 176               # LWR4+, CentroEPiaggio/kuka-lwr kuka_lwr.urdf.xacro
+      position_limit_rad: [-2.094, 2.094]   # assumed: +-120 deg
+      velocity_limit_rad_per_s: 1.9      # assumed: about 110 deg/s
+      damping_nm_s_per_rad: 0.0          # the paper's model has none
+      motor_friction_nm_s_per_rad: 0.0   # the paper's model has none
+    - name: joint4
+      stiffness_nm_per_rad: 1.0e4        # assumed (as joint 2)
+      motor_inertia_kg_m2: 1.817         # 7.09765e-5 kg m^2 rotor (iiwa7 SDF) * 160^2
+      gear_ratio: 160                    # Ott 2008, Table A.2
+      torque_limit_nm: 100               # LWR4+, CentroEPiaggio/kuka-lwr kuka_lwr.urdf.xacro
+      position_limit_rad: [-2.094, 2.094]   # assumed: +-120 deg
+      velocity_limit_rad_per_s: 2.2      # assumed: about 128 deg/s
+      damping_nm_s_per_rad: 0.0
+      motor_friction_nm_s_per_rad: 0.0
+  links:
+    - name: upper_arm                    # links 2-3 of the arm between joint 2 and joint 4
+      joint_axis: [0.0, 0.0, 1.0]
+      origin_xyz_m: [0.0, 0.0, 0.0]
+      mass_kg: 5.9                       # assumed: iiwa7 links 2-3 (RobotLocomotion/models iiwa7 SDF), close relative
+      com_m: [0.20, 0.0, 0.0]            # assumed: mid-segment
+      inertia_kg_m2: [0.02, 0.10, 0.10, 0.0, 0.0, 0.0]   # assumed: 0.40 m tube of 5.9 kg
+    - name: forearm                      # links 4-7 between joint 4 and the flange
+      joint_axis: [0.0, 0.0, 1.0]
+      origin_xyz_m: [0.40, 0.0, 0.0]     # joint 2 -> joint 4: 0.40 m (LWR4+ kuka_lwr.urdf.xacro)
+      mass_kg: 6.6                       # assumed: iiwa7 links 4-7 (iiwa7 SDF)
+      com_m: [0.18, 0.0, 0.0]            # assumed
+      inertia_kg_m2: [0.02, 0.09, 0.09, 0.0, 0.0, 0.0]   # assumed
+  flange_xyz_m: [0.468, 0.0, 0.0]        # 0.39 m joint 4 -> joint 6 (LWR4+ urdf) + 0.078 m to the flange (assumed)
+
+load:                                    # the paper's unknown load: a 5.1 kg dumbbell at the flange
+  mass_kg: 5.1                           # paper, section 6
+  com_m: [0.05, 0.0, 0.0]                # assumed: 5 cm beyond the flange
+  inertia_kg_m2: [0.051, 0.002, 0.051, 0.0, 0.0, 0.0]   # assumed: two 2.55 kg masses 0.1 m either side of the bar
+  unknown_parameters: [m, mc_x, mc_y, I_zz]   # the paper's [m_l, n_x, n_y, C_l] (about joint 4, joint-4 frame)
+
+sensors:
+  link_encoder_resolution_rad: 1.745e-4  # 0.01 deg, DLR LWR link-side position sensor
+  motor_encoder_resolution_rad: 9.59e-6  # assumed: 4096 counts per motor turn / gear 160
+  torque_resolution_nm: 0.01             # the PDO's unit (docs/protocol.md); assumed finer than the sensor noise
+  link_encoder_noise_rad: 0.0            # quantisation only (assumed)
+  motor_encoder_noise_rad: 0.0           # quantisation only (assumed)
+  torque_noise_nm: 0.02                  # assumed: strain-gauge joint torque sensor
+  torque_rate_filter_hz: 200.0           # assumed: the drive low-passes the differentiated torque
+  seed: 1
+
+plant:
+  substeps: 2                            # RK4 at 0.5 ms; see firmware_sim/physics/plant.py
+
+control:
+  period_s: 0.001                        # 1 kHz, the DLR LWR's joint control rate (assumed for this loop)
+  kp: [2.0, 2.0]                         # paper: K_p = 2 I
+  eps_kd_s: [0.0132, 0.0187]             # paper: epsilon K_d = diag(0.0132, 0.0187)
+  lambda_per_s: [12.0, 12.0]             # paper: Lambda = 12 I
+  ka_published: [0.004, 0.0004, 0.0002, 0.0002]   # paper: K_a, units not stated
+  ka_scale: 1000.0                       # measured choice (`hilbridge ka-scan`, README "Units of K_a"); 1.0 = published read in SI
+  dead_zone_c0_rad2_per_s2: 1.0e-5       # assumed: above the noise floor of ||s||^2 (paper gives no value)
+  velocity_filter_hz: 200.0              # assumed: low-pass on the link velocity estimate
+
+trajectory:
+  period_s: 10.0                         # assumed: the paper's figures are not in the extracted text
+  harmonics_max: 5
+  amplitude_rad: [0.5, 0.6]
+  center_rad: [0.6, 0.8]
+  seed: 7
+
+experiment:
+  periods: 4
+  laws: [baseline, nonadaptive, adaptive]
+
+bus:
+  interface: virtual
+  channel: hilbridge
+  bitrate_bit_per_s: 1000000
+  clock: lockstep

@@ -1,0 +1,294 @@
+"""Typed, frozen configuration of a hilbridge experiment, loaded from YAML and validated on load.
+
+Units are part of every key name (``period_s``, ``stiffness_nm_per_rad``). Frames: every joint
+frame is placed in its parent's joint frame by ``origin_xyz_m``/``origin_rpy_rad``; link masses,
+centres of mass and inertias are given in the link's own joint frame; the load in the flange frame.
+Angles are link side (after the gear); motor quantities are reflected to the link side.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+from hilbridge.configio import build, read_yaml
+from hilbridge.errors import ConfigError
+
+Vec3 = tuple[float, float, float]
+
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+DEFAULT_CONFIG = CONFIG_DIR / "lwr2.yaml"
+
+DYNAMIC_PARAMETER_NAMES = ("m", "mc_x", "mc_y", "mc_z", "I_xx", "I_xy", "I_yy", "I_xz", "I_yz", "I_zz")
+"""Pinocchio's order of the 10 inertial parameters of a body, about the joint frame origin."""
+
+
+def _positive(name: str, value: float) -> None:
+    if not (value > 0 and math.isfinite(value)):
+        raise ValueError(f"{name} must be > 0 (and finite), got {value}")
+
+
+def _nonnegative(name: str, value: float) -> None:
+    if not (value >= 0 and math.isfinite(value)):
+        raise ValueError(f"{name} must be >= 0 (and finite), got {value}")
+
+
+@dataclass(frozen=True)
+class LinkConfig:
+    """A rigid link carried by a revolute joint."""
+
+    name: str
+    joint_axis: Vec3
+    origin_xyz_m: Vec3
+    mass_kg: float
+    com_m: Vec3
+    inertia_kg_m2: tuple[float, float, float, float, float, float]
+    """(ixx, iyy, izz, ixy, ixz, iyz) about the centre of mass, in the joint frame."""
+    origin_rpy_rad: Vec3 = (0.0, 0.0, 0.0)
+
+    def _validate(self) -> None:
+        _positive("mass_kg", self.mass_kg)
+        if math.hypot(*self.joint_axis) < 1e-9:
+            raise ValueError("joint_axis must be a non-zero vector")
+
+
+@dataclass(frozen=True)
+class JointConfig:
+    """Elastic joint with its drive (link side quantities)."""
+
+    name: str
+    stiffness_nm_per_rad: float
+    motor_inertia_kg_m2: float
+    gear_ratio: float
+    torque_limit_nm: float
+    position_limit_rad: tuple[float, float]
+    velocity_limit_rad_per_s: float
+    damping_nm_s_per_rad: float = 0.0
+    motor_friction_nm_s_per_rad: float = 0.0
+
+    def _validate(self) -> None:
+        _positive("stiffness_nm_per_rad", self.stiffness_nm_per_rad)
+        _positive("motor_inertia_kg_m2", self.motor_inertia_kg_m2)
+        _positive("gear_ratio", self.gear_ratio)
+        _positive("torque_limit_nm", self.torque_limit_nm)
+        _positive("velocity_limit_rad_per_s", self.velocity_limit_rad_per_s)
+        _nonnegative("damping_nm_s_per_rad", self.damping_nm_s_per_rad)
+        _nonnegative("motor_friction_nm_s_per_rad", self.motor_friction_nm_s_per_rad)
+        lo, hi = self.position_limit_rad
+        if not lo < hi:
+            raise ValueError(f"position_limit_rad must be [lower, upper] with lower < upper, got {[lo, hi]}")
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    name: str
+    gravity_m_per_s2: Vec3
+    joints: tuple[JointConfig, ...]
+    flange_xyz_m: Vec3
+    links: tuple[LinkConfig, ...] = ()
+    urdf: str | None = None
+    """Optional URDF (path relative to the config file) giving the kinematic and inertial tree."""
+
+    def _validate(self) -> None:
+        if not self.joints:
+            raise ValueError("joints must list at least one joint")
+        if self.urdf is None and len(self.links) != len(self.joints):
+            raise ValueError(f"links must have one entry per joint ({len(self.joints)}), got {len(self.links)}")
+        if self.urdf is not None and self.links:
+            raise ValueError("links must be empty when urdf is given (the URDF is the link description)")
+
+
+@dataclass(frozen=True)
+class LoadConfig:
+    """The payload at the flange; the plant uses these true values, the controller does not."""
+
+    mass_kg: float
+    com_m: Vec3
+    inertia_kg_m2: tuple[float, float, float, float, float, float]
+    unknown_parameters: tuple[str, ...] = ("m", "mc_x", "mc_y", "I_zz")
+
+    def _validate(self) -> None:
+        _nonnegative("mass_kg", self.mass_kg)
+        for name in self.unknown_parameters:
+            if name not in DYNAMIC_PARAMETER_NAMES:
+                raise ValueError(f"unknown_parameters has {name!r}; choose from {list(DYNAMIC_PARAMETER_NAMES)}")
+
+
+@dataclass(frozen=True)
+class SensorsConfig:
+    """Drive sensors. Noise is Gaussian white per sample; ``seed`` makes runs reproducible."""
+
+    link_encoder_resolution_rad: float
+    motor_encoder_resolution_rad: float
+    torque_resolution_nm: float
+    link_encoder_noise_rad: float = 0.0
+    motor_encoder_noise_rad: float = 0.0
+    torque_noise_nm: float = 0.0
+    link_encoder_offset_rad: float = 0.0
+    motor_encoder_offset_rad: float = 0.0
+    torque_offset_nm: float = 0.0
+    torque_rate_filter_hz: float = 200.0
+    """Cut-off of the drive's first-order low-pass on the differentiated torque signal."""
+    seed: int = 1
+
+    def _validate(self) -> None:
+        for name in ("link_encoder_resolution_rad", "motor_encoder_resolution_rad", "torque_resolution_nm",
+                     "link_encoder_noise_rad", "motor_encoder_noise_rad", "torque_noise_nm"):
+            _nonnegative(name, getattr(self, name))
+        _positive("torque_rate_filter_hz", self.torque_rate_filter_hz)
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    substeps: int = 2
+    """RK4 sub-steps per control period (see firmware_sim.physics.plant for the choice)."""
+
+    def _validate(self) -> None:
+        if self.substeps < 1:
+            raise ValueError(f"substeps must be >= 1, got {self.substeps}")
+
+
+@dataclass(frozen=True)
+class ControlConfig:
+    """Gains of the paper (section 6) and the controller-side estimator."""
+
+    period_s: float
+    kp: tuple[float, ...]
+    eps_kd_s: tuple[float, ...]
+    lambda_per_s: tuple[float, ...]
+    ka_published: tuple[float, ...]
+    ka_scale: float
+    """K_a used = ka_scale * diag(ka_published). 1.0 = the published numbers read in SI units."""
+    dead_zone_c0_rad2_per_s2: float
+    velocity_filter_hz: float = 200.0
+
+    def _validate(self) -> None:
+        _positive("period_s", self.period_s)
+        _positive("ka_scale", self.ka_scale)
+        _nonnegative("dead_zone_c0_rad2_per_s2", self.dead_zone_c0_rad2_per_s2)
+        _positive("velocity_filter_hz", self.velocity_filter_hz)
+        for name in ("kp", "eps_kd_s", "lambda_per_s", "ka_published"):
+            for v in getattr(self, name):
+                _nonnegative(name, v)
+
+
+@dataclass(frozen=True)
+class TrajectoryConfig:
+    """Per joint a sum of three sinusoids, exactly periodic with period ``period_s``."""
+
+    period_s: float = 10.0
+    harmonics_max: int = 5
+    """Frequencies are k / period_s with k drawn from 1..harmonics_max."""
+    amplitude_rad: tuple[float, ...] = (0.5, 0.6)
+    """Bound on the peak deviation per joint (the draw is scaled down to respect all limits)."""
+    center_rad: tuple[float, ...] = (0.6, 0.8)
+    seed: int = 7
+
+    def _validate(self) -> None:
+        _positive("period_s", self.period_s)
+        if self.harmonics_max < 3:
+            raise ValueError(f"harmonics_max must be >= 3 (three distinct sinusoids), got {self.harmonics_max}")
+
+
+@dataclass(frozen=True)
+class ExperimentConfig:
+    periods: int = 4
+    laws: tuple[str, ...] = ("baseline", "nonadaptive", "adaptive")
+
+    def _validate(self) -> None:
+        if self.periods < 1:
+            raise ValueError(f"periods must be >= 1, got {self.periods}")
+        for law in self.laws:
+            if law not in ("baseline", "nonadaptive", "adaptive"):
+                raise ValueError(f"laws has {law!r}; choose from baseline, nonadaptive, adaptive")
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    """Where the drives are: any python-can interface. ``virtual`` runs everything in-process."""
+
+    interface: str = "virtual"
+    channel: str = "hilbridge"
+    bitrate_bit_per_s: int = 1_000_000
+    node_ids: tuple[int, ...] = ()
+    """One CANopen node id per joint; empty = 1..n."""
+    clock: Literal["lockstep", "realtime"] = "lockstep"
+    master_node_id: int = 127
+    tpdo_deadline_s: float = 0.05
+    heartbeat_period_s: float = 0.1
+
+    def _validate(self) -> None:
+        for nid in self.node_ids:
+            if not 1 <= nid <= 127:
+                raise ValueError(f"node_ids must be in 1..127, got {nid}")
+        if len(set(self.node_ids)) != len(self.node_ids):
+            raise ValueError(f"node_ids must be distinct, got {list(self.node_ids)}")
+        _positive("bitrate_bit_per_s", self.bitrate_bit_per_s)
+
+
+@dataclass(frozen=True)
+class HilConfig:
+    robot: RobotConfig
+    load: LoadConfig
+    sensors: SensorsConfig
+    control: ControlConfig
+    plant: PlantConfig = field(default_factory=PlantConfig)
+    trajectory: TrajectoryConfig = field(default_factory=TrajectoryConfig)
+    experiment: ExperimentConfig = field(default_factory=ExperimentConfig)
+    bus: BusConfig = field(default_factory=BusConfig)
+    source_path: str = ""
+    """The file this was loaded from (set by the loader; resolves relative paths such as the URDF)."""
+
+    @property
+    def n_joints(self) -> int:
+        return len(self.robot.joints)
+
+    @property
+    def node_ids(self) -> tuple[int, ...]:
+        return self.bus.node_ids or tuple(range(1, self.n_joints + 1))
+
+    def _validate(self) -> None:
+        n = len(self.robot.joints)
+        per_joint = {
+            "control.kp": self.control.kp,
+            "control.eps_kd_s": self.control.eps_kd_s,
+            "control.lambda_per_s": self.control.lambda_per_s,
+            "trajectory.amplitude_rad": self.trajectory.amplitude_rad,
+            "trajectory.center_rad": self.trajectory.center_rad,
+        }
+        for key, seq in per_joint.items():
+            if len(seq) != n:
+                raise ConfigError(f"must have one value per joint ({n}), got {len(seq)}", path=self.source_path, key=key)
+        if len(self.control.ka_published) != len(self.load.unknown_parameters):
+            raise ConfigError(
+                f"must have one value per unknown load parameter {list(self.load.unknown_parameters)}, "
+                f"got {len(self.control.ka_published)}",
+                path=self.source_path, key="control.ka_published")
+        if self.bus.node_ids and len(self.bus.node_ids) != n:
+            raise ConfigError(f"must have one node id per joint ({n}), got {len(self.bus.node_ids)}",
+                              path=self.source_path, key="bus.node_ids")
+
+
+def load_config(path: str | Path | None = None, **overrides: object) -> HilConfig:
+    """Load and validate a config file (default: ``configs/lwr2.yaml``).
+
+    ``overrides`` replace top-level sections after loading (used by tests and the CLI).
+    Raises ConfigError naming the file and the key.
+    """
+    p = Path(path) if path is not None else DEFAULT_CONFIG
+    data = read_yaml(p)
+    data = {**data, "source_path": str(p)}
+    cfg = build(HilConfig, data, path=str(p))
+    if overrides:
+        import dataclasses
+
+        cfg = dataclasses.replace(cfg, **overrides)
+    return cfg
+
+
+def resolve_path(cfg: HilConfig, relative: str) -> Path:
+    """A path in a config, relative to the config file's folder."""
+    base = Path(cfg.source_path).parent if cfg.source_path else CONFIG_DIR
+    return (base / relative).resolve()
