@@ -98,6 +98,11 @@ class Network:
     def closed(self) -> bool:
         return self._closed
 
+    @property
+    def running(self) -> bool:
+        """Started and not closed: frames are being received and routed."""
+        return self._notifier is not None and not self._closed
+
     # --- routing ----------------------------------------------------------------------------
     def subscribe(self, cob_id: int, callback: Subscriber) -> None:
         """Call ``callback(frame, timestamp_s)`` for every received frame with this COB-ID."""

@@ -1,0 +1,254 @@
+"""Bring-up of the drives: discovery, identity, PDO and parameter configuration, NMT start, enable.
+
+Each step is a function of an :class:`SdoClient` / :class:`NmtMaster` so that the scripted tests
+can check its frames one by one; :func:`bring_up` chains them. Every failure raises
+:class:`BringUpError` naming the node and the step, chained to the :class:`SdoAbortError` that
+names the object and the abort code.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+from hilbridge.errors import BringUpError, HilbridgeError, NodeFaultError, SdoAbortError
+from hilbridge.protocol import scaling
+from hilbridge.protocol.cia402 import Command, state_from_statusword
+from hilbridge.protocol.constants import (
+    MASTER_NODE_ID,
+    OD_ABORT_CONNECTION,
+    OD_CONSUMER_HEARTBEAT,
+    OD_CONTROLWORD,
+    OD_DEVICE_TYPE,
+    OD_IDENTITY,
+    OD_MAX_TORQUE,
+    OD_MODES_OF_OPERATION,
+    OD_PRODUCER_HEARTBEAT,
+    OD_RATED_TORQUE,
+    OD_RPDO_COMM,
+    OD_RPDO_MAP,
+    OD_STATUSWORD,
+    OD_TPDO_COMM,
+    OD_TPDO_MAP,
+    PDO_COB_DISABLED,
+    AbortConnectionOption,
+    Cia402State,
+    NmtCommand,
+    OperationMode,
+    SdoAbort,
+)
+from hilbridge.protocol.pdo import NodePdos, PdoConfig
+
+from .nmt import NmtMaster
+from .sdo_client import SdoClient
+
+#: PDOs per direction a CiA 301 device may have in the pre-defined connection set
+PDOS_PER_DIRECTION = 4
+
+
+@dataclass(frozen=True, slots=True)
+class BringUpConfig:
+    """What the master expects of the drives and how it configures them.
+
+    Attributes:
+        node_ids: the drives, in joint order.
+        vendor_id, product_code: expected identity (0x1018:01, 0x1018:02).
+        torque_limit_nm: written to 0x6072 (per mille of 0x6076, read from the drive).
+        master_id: the master's node id (its heartbeat is 0x700 + master_id).
+        master_heartbeat_s: period of the master heartbeat (s).
+        consumer_time_s: the drives' heartbeat consumer time for the master (0x1016), > period.
+        drive_heartbeat_s: the drives' heartbeat producer time (0x1017, s); 0 disables it.
+        abort_connection: 0x6007, what a drive does when it loses the master.
+        bootup_timeout_s: how long to wait for the boot-ups after reset communication (s).
+        enable_timeout_s: how long to wait for each CiA 402 transition (s).
+    """
+
+    node_ids: tuple[int, ...]
+    vendor_id: int
+    product_code: int
+    torque_limit_nm: float = 10.0
+    master_id: int = MASTER_NODE_ID
+    master_heartbeat_s: float = 0.05
+    consumer_time_s: float = 0.2
+    drive_heartbeat_s: float = 0.1
+    abort_connection: AbortConnectionOption = AbortConnectionOption.QUICK_STOP
+    bootup_timeout_s: float = 1.0
+    enable_timeout_s: float = 0.5
+
+    def __post_init__(self) -> None:
+        if not self.node_ids or len(set(self.node_ids)) != len(self.node_ids):
+            raise BringUpError(f"node ids {self.node_ids} must be non-empty and distinct")
+        if self.consumer_time_s <= self.master_heartbeat_s:
+            raise BringUpError(
+                f"consumer time {self.consumer_time_s} s must exceed the master heartbeat {self.master_heartbeat_s} s")
+
+
+@dataclass(slots=True)
+class BringUpReport:
+    """What bring-up found and did (filled in step by step, so a failed one still says how far it got)."""
+
+    booted: set[int] = field(default_factory=set)  # boot-up seen after the reset
+    answered: set[int] = field(default_factory=set)  # found by SDO read of 0x1000 instead
+    device_type: dict[int, int] = field(default_factory=dict)
+    configured: set[int] = field(default_factory=set)
+    started: set[int] = field(default_factory=set)
+    enabled: set[int] = field(default_factory=set)
+    fault_resets: set[int] = field(default_factory=set)
+
+
+# --- discovery and identity -----------------------------------------------------------------
+def discover(nmt: NmtMaster, sdos: Mapping[int, SdoClient], timeout_s: float, report: BringUpReport) -> None:
+    """Reset communication of all nodes, wait for their boot-ups, ask the silent ones for 0x1000."""
+    nmt.command(NmtCommand.RESET_COMMUNICATION, 0)
+    report.booted |= set(nmt.wait_bootup(sdos.keys(), timeout_s))
+    missing = []
+    for n, sdo in sdos.items():
+        try:
+            report.device_type[n] = sdo.read_uint(OD_DEVICE_TYPE, 0)
+        except SdoAbortError as exc:
+            missing.append((n, exc))
+            continue
+        if n not in report.booted:
+            report.answered.add(n)
+    if missing:
+        text = "; ".join(f"node {n}: {exc}" for n, exc in missing)
+        raise BringUpError(f"nodes {[n for n, _ in missing]} not found (no boot-up, no SDO answer): {text}") from missing[0][1]
+
+
+def check_identity(sdo: SdoClient, vendor_id: int, product_code: int) -> None:
+    """Compare 0x1018:01 vendor id and 0x1018:02 product code with the expected values."""
+    vendor = _step(sdo, "identity", lambda: sdo.read_uint(OD_IDENTITY, 1))
+    product = _step(sdo, "identity", lambda: sdo.read_uint(OD_IDENTITY, 2))
+    if (vendor, product) != (vendor_id, product_code):
+        raise BringUpError(
+            f"node {sdo.node_id}: identity 0x1018 vendor 0x{vendor:08X} product 0x{product:08X}, "
+            f"expected vendor 0x{vendor_id:08X} product 0x{product_code:08X}")
+
+
+# --- PDO configuration (CiA 301 §7.4.8, mapping procedure) -----------------------------------
+def configure_pdo(sdo: SdoClient, comm_index: int, map_index: int, config: PdoConfig) -> None:
+    """Disable (COB-ID bit 31), set transmission type, clear mapping, write entries, count, enable."""
+    def go() -> None:
+        sdo.write_uint(comm_index, 1, config.cob_entry | PDO_COB_DISABLED, 4)
+        sdo.write_uint(comm_index, 2, config.transmission_type, 1)
+        sdo.write_uint(map_index, 0, 0, 1)
+        for k, entry in enumerate(config.mapping.entries, start=1):
+            sdo.write_uint(map_index, k, entry.to_raw(), 4)
+        sdo.write_uint(map_index, 0, len(config.mapping.entries), 1)
+        if config.enabled:
+            sdo.write_uint(comm_index, 1, config.cob_entry, 4)
+    _step(sdo, f"PDO 0x{comm_index:04X}/0x{map_index:04X}", go)
+
+
+def disable_pdo(sdo: SdoClient, comm_index: int) -> None:
+    """Set bit 31 of a PDO's COB-ID entry; a PDO the device does not have is fine."""
+    try:
+        cob = sdo.read_uint(comm_index, 1)
+        if not cob & PDO_COB_DISABLED:
+            sdo.write_uint(comm_index, 1, cob | PDO_COB_DISABLED, 4)
+    except SdoAbortError as exc:
+        if exc.code not in (SdoAbort.OBJECT_MISSING, SdoAbort.SUBINDEX_MISSING):
+            raise BringUpError(f"node {sdo.node_id}: cannot disable PDO 0x{comm_index:04X}: {exc}") from exc
+
+
+def configure_pdos(sdo: SdoClient, pdos: NodePdos) -> None:
+    """Configure the node's TPDOs and RPDOs in order (0x1800.., 0x1400..) and disable the others."""
+    for base_comm, base_map, configs in ((OD_TPDO_COMM, OD_TPDO_MAP, pdos.tpdos), (OD_RPDO_COMM, OD_RPDO_MAP, pdos.rpdos)):
+        for k, cfg in enumerate(configs):
+            configure_pdo(sdo, base_comm + k, base_map + k, cfg)
+        for k in range(len(configs), PDOS_PER_DIRECTION):
+            disable_pdo(sdo, base_comm + k)
+
+
+def configure_drive(sdo: SdoClient, config: BringUpConfig) -> None:
+    """Parameters: cyclic synchronous torque, torque limit, heartbeats, loss-of-master reaction."""
+    def go() -> None:
+        sdo.write_int(OD_MODES_OF_OPERATION, 0, OperationMode.CYCLIC_SYNC_TORQUE, 1)
+        rated_mnm = sdo.read_uint(OD_RATED_TORQUE, 0)
+        limit = scaling.nm_to_permille(config.torque_limit_nm, rated_mnm)
+        if limit.saturated or limit.raw < 0:
+            raise BringUpError(f"node {sdo.node_id}: torque limit {config.torque_limit_nm} N m does not fit 0x6072 "
+                               f"(rated torque {rated_mnm} mN m)")
+        sdo.write_uint(OD_MAX_TORQUE, 0, limit.raw, 2)
+        sdo.write_int(OD_ABORT_CONNECTION, 0, int(config.abort_connection), 2)
+        consumer_ms = round(config.consumer_time_s * 1e3)
+        sdo.write_uint(OD_CONSUMER_HEARTBEAT, 1, (config.master_id << 16) | consumer_ms, 4)
+        sdo.write_uint(OD_PRODUCER_HEARTBEAT, 0, round(config.drive_heartbeat_s * 1e3), 2)
+    _step(sdo, "parameters", go)
+
+
+# --- CiA 402 enable -------------------------------------------------------------------------
+def read_state(sdo: SdoClient) -> Cia402State:
+    return state_from_statusword(sdo.read_uint(OD_STATUSWORD, 0))
+
+
+def _command_and_wait(sdo: SdoClient, command: int, want: Cia402State, timeout_s: float) -> None:
+    sdo.write_uint(OD_CONTROLWORD, 0, command, 2)
+    deadline = time.monotonic() + timeout_s
+    while (state := read_state(sdo)) != want:
+        if state == Cia402State.FAULT:
+            raise NodeFaultError(sdo.node_id, None, f"node {sdo.node_id}: drive went to Fault after controlword 0x{command:04X}")
+        if time.monotonic() > deadline:
+            raise BringUpError(f"node {sdo.node_id}: after controlword 0x{command:04X} the drive is {state.name}, "
+                               f"expected {want.name} within {timeout_s} s")
+        time.sleep(0.002)
+
+
+def enable_drive(sdo: SdoClient, timeout_s: float, report: BringUpReport | None = None) -> None:
+    """Fault reset if in Fault, then shutdown -> switch on -> enable operation, checking the statusword."""
+    def go() -> None:
+        state = read_state(sdo)
+        if state in (Cia402State.FAULT, Cia402State.FAULT_REACTION_ACTIVE):
+            sdo.write_uint(OD_CONTROLWORD, 0, Command.DISABLE_VOLTAGE, 2)  # bit 7 low, so the reset is a rising edge
+            _command_and_wait(sdo, Command.FAULT_RESET, Cia402State.SWITCH_ON_DISABLED, timeout_s)
+            if report is not None:
+                report.fault_resets.add(sdo.node_id)
+        elif state == Cia402State.OPERATION_ENABLED:
+            return
+        _command_and_wait(sdo, Command.SHUTDOWN, Cia402State.READY_TO_SWITCH_ON, timeout_s)
+        _command_and_wait(sdo, Command.SWITCH_ON, Cia402State.SWITCHED_ON, timeout_s)
+        _command_and_wait(sdo, Command.ENABLE_OPERATION, Cia402State.OPERATION_ENABLED, timeout_s)
+    _step(sdo, "CiA 402 enable", go)
+
+
+# --- all together ---------------------------------------------------------------------------
+def bring_up(
+    nmt: NmtMaster,
+    sdos: Mapping[int, SdoClient],
+    layout_nodes: Mapping[int, NodePdos],
+    config: BringUpConfig,
+    report: BringUpReport,
+    *,
+    start_master_heartbeat: bool = True,
+) -> BringUpReport:
+    """Discovery, identity, PDOs, parameters, master heartbeat, NMT start, enable; fills ``report``."""
+    discover(nmt, sdos, config.bootup_timeout_s, report)
+    for n, sdo in sdos.items():
+        check_identity(sdo, config.vendor_id, config.product_code)
+        configure_pdos(sdo, layout_nodes[n])
+        configure_drive(sdo, config)
+        report.configured.add(n)
+    if start_master_heartbeat:
+        # before NMT start: the consumer of each drive is armed and must hear us from now on
+        nmt.start_heartbeat(config.master_heartbeat_s, config.master_id)
+    for n in sdos:
+        nmt.command(NmtCommand.START, n)
+        report.started.add(n)
+    for n, sdo in sdos.items():
+        enable_drive(sdo, config.enable_timeout_s, report)
+        report.enabled.add(n)
+    return report
+
+
+def _step(sdo: SdoClient, what: str, fn):
+    try:
+        return fn()
+    except BringUpError:
+        raise
+    except NodeFaultError:
+        raise
+    except SdoAbortError as exc:
+        raise BringUpError(f"node {sdo.node_id}: {what} failed: {exc}") from exc
+    except HilbridgeError as exc:
+        raise BringUpError(f"node {sdo.node_id}: {what} failed: {exc}") from exc

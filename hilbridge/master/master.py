@@ -1,0 +1,182 @@
+"""The CANopen master as one context manager: bring-up, cyclic exchange, safe shutdown.
+
+``with Master(bus, config) as m: m.bring_up(); ... m.exchange(cmd) ...`` -- leaving the block by
+any route (normal end, Ctrl-C, an error, a drive fault) runs :meth:`Master.shutdown`, which puts
+every drive that was reached into a safe state and says why in the returned reason string.
+The bus is injected and is not shut down here: whoever built it owns it.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from dataclasses import dataclass, field
+
+import can
+
+from hilbridge.errors import HilbridgeError, SdoAbortError
+from hilbridge.protocol import codec
+from hilbridge.protocol.cia402 import Command
+from hilbridge.protocol.constants import OD_CONSUMER_HEARTBEAT, OD_CONTROLWORD, NmtCommand
+from hilbridge.signals import DriveCommands, DriveMeasurements
+
+from .bringup import BringUpConfig, BringUpReport, bring_up
+from .cycle import ClockMode, CycleSample, CyclicExchange, safe_commands
+from .emcy import EmcyConsumer
+from .layout import CycleLayout, make_layout
+from .network import Network
+from .nmt import NmtMaster
+from .recording import FrameRecorder
+from .sdo_client import SdoClient
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, slots=True)
+class MasterConfig:
+    """Everything the master needs besides the bus.
+
+    Attributes:
+        bringup: identity, limits, heartbeats, timeouts of bring-up.
+        period_s: control period (s).
+        mode: lockstep (emulator advances one period per SYNC) or realtime (SYNC on the wall clock).
+        deadline_s: TPDO wait after SYNC (s); None for the mode's default.
+        max_consecutive_misses: default stale policy of ``exchange``.
+        sdo_timeout_s: SDO answer timeout during bring-up (s).
+        shutdown_sdo_timeout_s: SDO answer timeout during shutdown (s), short: a dead node must
+            not hold up the others.
+    """
+
+    bringup: BringUpConfig
+    period_s: float = 0.001
+    mode: ClockMode = ClockMode.LOCKSTEP
+    deadline_s: float | None = None
+    max_consecutive_misses: int = 3
+    sdo_timeout_s: float = 0.5
+    shutdown_sdo_timeout_s: float = 0.1
+
+
+@dataclass(slots=True)
+class ShutdownReport:
+    """What shutdown did: the reason and, per node, anything that failed on the way."""
+
+    reason: str
+    problems: list[str] = field(default_factory=list)
+
+    def __str__(self) -> str:
+        tail = f"; problems: {'; '.join(self.problems)}" if self.problems else ""
+        return f"{self.reason}{tail}"
+
+
+class Master:
+    """Bring-up, cyclic exchange and shutdown of the drives on an injected bus.
+
+    Args:
+        bus: an open python-can bus; not shut down by the master.
+        config: the master configuration.
+        log_path: candump log of every frame sent and received (None: no recording).
+    """
+
+    def __init__(self, bus: can.BusABC, config: MasterConfig, *, log_path: str | os.PathLike[str] | None = None):
+        self.config = config
+        self.node_ids = tuple(config.bringup.node_ids)
+        self.layout: CycleLayout = make_layout(self.node_ids)
+        recorder = FrameRecorder(log_path) if log_path is not None else None
+        self.network = Network(bus, recorder=recorder)
+        self.nmt = NmtMaster(self.network, self.node_ids)
+        self.emcy = EmcyConsumer(self.network, self.node_ids)
+        self.sdos = {n: SdoClient(self.network, n, timeout_s=config.sdo_timeout_s) for n in self.node_ids}
+        self.cycle = CyclicExchange(
+            self.network, self.layout, period_s=config.period_s, mode=config.mode, emcy=self.emcy,
+            deadline_s=config.deadline_s, max_consecutive_misses=config.max_consecutive_misses,
+        )
+        self.report = BringUpReport()
+        self.shutdown_report: ShutdownReport | None = None
+
+    # --- life cycle -----------------------------------------------------------------------------
+    def __enter__(self) -> "Master":
+        self.network.start()
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc is None:
+            reason = "normal end"
+        elif isinstance(exc, KeyboardInterrupt):
+            reason = "interrupted (Ctrl-C)"
+        else:
+            reason = f"{type(exc).__name__}: {exc}"
+        self.shutdown(reason)
+
+    def bring_up(self) -> BringUpReport:
+        """Discover, check, configure, start and enable every drive (see :mod:`.bringup`)."""
+        self.network.start()
+        return bring_up(self.nmt, self.sdos, self.layout.nodes, self.config.bringup, self.report)
+
+    # --- cycle (delegates) ----------------------------------------------------------------------
+    def sync_and_collect(self, deadline_s: float | None = None) -> CycleSample:
+        return self.cycle.sync_and_collect(deadline_s)
+
+    def send_commands(self, tau_m_nm, controlwords=None) -> None:
+        self.cycle.send_commands(tau_m_nm, controlwords)
+
+    def exchange(self, commands: DriveCommands | None) -> DriveMeasurements:
+        return self.cycle.exchange(commands)
+
+    # --- shutdown -------------------------------------------------------------------------------
+    def shutdown(self, reason: str = "shutdown requested") -> str:
+        """Leave every reached drive safe: quick stop, disable voltage, NMT pre-operational.
+
+        Idempotent and safe in a ``finally``: the first call does the work and its reason
+        stands; later calls return the same string. Never raises for a drive that does not
+        answer; what failed is listed in the returned string and in ``shutdown_report``.
+        """
+        if self.shutdown_report is not None:
+            return str(self.shutdown_report)
+        rep = ShutdownReport(reason)
+        self.shutdown_report = rep
+        try:
+            if self.network.running:
+                self._make_safe(rep)
+        finally:
+            for part in (self.cycle, self.emcy, *self.sdos.values(), self.nmt):
+                part.close()
+            self.network.close()
+        text = str(rep)
+        log.warning("master shutdown: %s", text) if rep.problems else log.info("master shutdown: %s", text)
+        return text
+
+    def _make_safe(self, rep: ShutdownReport) -> None:
+        reached = self.report.started | self.report.configured | set(self.report.device_type)
+        nodes = [n for n in self.node_ids if n in reached]
+        if self.report.started:
+            # cyclic path first: works even if SDO is slow; the SYNC makes synchronous RPDOs apply
+            tau, cws = safe_commands(len(self.node_ids), Command.QUICK_STOP)
+            try:
+                self.cycle.send_commands(tau, cws)
+                self.network.send(codec.encode_sync())
+            except HilbridgeError as exc:
+                rep.problems.append(f"quick-stop RPDO: {exc}")
+            except can.CanError as exc:
+                rep.problems.append(f"quick-stop RPDO: {exc}")
+        for n in nodes:
+            sdo = self.sdos[n]
+            sdo.timeout_s = self.config.shutdown_sdo_timeout_s
+            try:
+                sdo.write_uint(OD_CONTROLWORD, 0, Command.QUICK_STOP, 2)
+                sdo.write_uint(OD_CONTROLWORD, 0, Command.DISABLE_VOLTAGE, 2)
+                # the master heartbeat stops with us: disarm the consumer so the drive does not fault on it
+                sdo.write_uint(OD_CONSUMER_HEARTBEAT, 1, 0, 4)
+            except SdoAbortError as exc:
+                rep.problems.append(f"node {n}: {exc}")
+            except (HilbridgeError, can.CanError) as exc:
+                rep.problems.append(f"node {n}: {exc}")
+        for n in nodes:
+            try:
+                self.nmt.command(NmtCommand.PRE_OPERATIONAL, n)
+            except (HilbridgeError, can.CanError) as exc:
+                rep.problems.append(f"node {n}: NMT pre-operational: {exc}")
+        self.nmt.stop_heartbeat()
+        self.network.flush()
+
+
+__all__ = ["Master", "MasterConfig", "ShutdownReport", "ClockMode"]
