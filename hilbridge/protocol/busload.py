@@ -1,0 +1,262 @@
+"""Worst-case bus-load arithmetic (pure) and the ``hilbridge busload`` command.
+
+Classic CAN, 11-bit identifier, n data bytes, worst-case bit stuffing (Davis et al. 2007):
+``bits = 47 + 8 n + floor((34 + 8 n - 1) / 4)``; this counts SOF..EOF and the 3-bit
+intermission. SYNC (0 bytes) is 55 bits, a 4-byte PDO 95, an 8-byte PDO 135.
+
+CAN FD model (stated, worst case, 11-bit identifier, bit-rate switch on):
+arbitration phase at the nominal rate: SOF, 11-bit id, RRS, IDE, FDF, res, BRS = 17 bits plus
+``floor((17 - 1) / 4)`` = 4 stuff bits, then CRC delimiter, ACK slot, ACK delimiter, EOF (7),
+intermission (3) = 13 bits; data phase at the data rate: ESI, DLC (4), 8 n data bits with
+``floor((5 + 8 n - 1) / 4)`` stuff bits, stuff count (4) and CRC (17 bits up to 16 bytes, 21
+above) with one fixed stuff bit per 4 bits (6 or 7). Payloads are rounded up to a valid FD
+length (0..8, 12, 16, 20, 24, 32, 48, 64).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+
+from hilbridge.protocol.constants import COB_SYNC, FunctionCode
+
+DEFAULT_LIMIT = 0.70
+DEFAULT_FD_DATA_BITRATE = 5_000_000
+_FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
+
+
+def classic_frame_bits(n_bytes: int) -> int:
+    """Worst-case length in bits of a classic CAN 11-bit data frame with ``n_bytes`` (0..8)."""
+    if not 0 <= n_bytes <= 8:
+        raise ValueError(f"classic CAN carries 0..8 bytes, got {n_bytes}")
+    return 47 + 8 * n_bytes + (34 + 8 * n_bytes - 1) // 4
+
+
+def fd_length(n_bytes: int) -> int:
+    """The smallest valid CAN FD payload length >= n_bytes."""
+    for length in _FD_LENGTHS:
+        if length >= n_bytes:
+            return length
+    raise ValueError(f"CAN FD carries at most 64 bytes, got {n_bytes}")
+
+
+def fd_frame_time_s(n_bytes: int, nominal_bitrate: float, data_bitrate: float) -> float:
+    """Worst-case duration in seconds of a CAN FD frame (model in the module docstring)."""
+    n = fd_length(n_bytes)
+    nominal_bits = 17 + 4 + 13
+    crc_bits, fixed_stuff = (17, 6) if n <= 16 else (21, 7)
+    data_bits = 1 + 4 + 8 * n + (5 + 8 * n - 1) // 4 + 4 + crc_bits + fixed_stuff
+    return nominal_bits / nominal_bitrate + data_bits / data_bitrate
+
+
+@dataclass(frozen=True, slots=True)
+class FrameSpec:
+    """One frame sent every cycle (``per_cycle`` times; < 1 for frames sent every n-th SYNC)."""
+
+    name: str
+    cob_id: int
+    data_bytes: int
+    per_cycle: float = 1.0
+
+
+@dataclass(frozen=True, slots=True)
+class BudgetRow:
+    """One frame of the budget: bits per frame (worst case) and its share of the bus."""
+
+    frame: FrameSpec
+    bits: int
+    bits_per_cycle: float
+    load: float
+
+
+@dataclass(frozen=True, slots=True)
+class BusBudget:
+    """The bus-load budget of one cycle: rows, total bits per cycle and load (0..1+)."""
+
+    rows: tuple[BudgetRow, ...]
+    rate_hz: float
+    bitrate: float
+    bits_per_cycle: float
+    load: float
+
+    def fits(self, limit: float = DEFAULT_LIMIT) -> bool:
+        return self.load <= limit + 1e-12
+
+
+def budget(layout: Sequence[FrameSpec], rate_hz: float, bitrate: float) -> BusBudget:
+    """Worst-case classic-CAN budget of ``layout`` at ``rate_hz`` cycles per second on ``bitrate`` bit/s."""
+    if rate_hz <= 0 or bitrate <= 0:
+        raise ValueError("rate and bit rate must be positive")
+    rows = []
+    for f in layout:
+        bits = classic_frame_bits(f.data_bytes)
+        per_cycle = bits * f.per_cycle
+        rows.append(BudgetRow(f, bits, per_cycle, per_cycle * rate_hz / bitrate))
+    total = sum(r.bits_per_cycle for r in rows)
+    return BusBudget(tuple(rows), rate_hz, bitrate, total, total * rate_hz / bitrate)
+
+
+def fd_load(layout: Sequence[FrameSpec], rate_hz: float, bitrate: float, data_bitrate: float) -> float:
+    """Load of the same frames as CAN FD with bit-rate switch (SYNC too), worst case."""
+    t = sum(fd_frame_time_s(f.data_bytes, bitrate, data_bitrate) * f.per_cycle for f in layout)
+    return t * rate_hz
+
+
+def default_frames(n_joints: int, first_node: int = 1) -> tuple[FrameSpec, ...]:
+    """The contract's default layout for joints ``first_node .. first_node + n - 1``."""
+    if n_joints < 1:
+        raise ValueError(f"need at least one joint, got {n_joints}")
+    frames = [FrameSpec("SYNC", COB_SYNC, 0)]
+    nodes = list(range(first_node, first_node + n_joints))
+    for n in nodes:
+        frames.append(FrameSpec(f"TPDO1 node {n}", FunctionCode.TPDO1 + n, 8))
+        frames.append(FrameSpec(f"TPDO2 node {n}", FunctionCode.TPDO2 + n, 4))
+    for k in range(0, n_joints, 2):
+        pair = nodes[k : k + 2]
+        label = "+".join(str(n) for n in pair)
+        frames.append(FrameSpec(f"RPDO nodes {label}", FunctionCode.RPDO1 + pair[0], 4 * len(pair)))
+    return tuple(frames)
+
+
+def budget_for_layout(
+    node_pdos: Mapping[int, "object"], rate_hz: float, bitrate: float, *, sync: bool = True
+) -> BusBudget:
+    """Budget of a per-node PDO configuration (``pdo.default_layout`` or one from a config file).
+
+    Each enabled TPDO counts once per node, each RPDO COB-ID once per bus (shared RPDOs are one
+    frame); synchronous transmission type t counts 1/t per cycle.
+    """
+    frames = [FrameSpec("SYNC", COB_SYNC, 0)] if sync else []
+    seen: set[int] = set()
+    for node_id, cfg in sorted(node_pdos.items()):
+        for k, p in enumerate(cfg.tpdos):
+            if p.enabled:
+                rate = 1.0 / p.transmission_type if 1 <= p.transmission_type <= 240 else 1.0
+                frames.append(FrameSpec(f"TPDO{k + 1} node {node_id}", p.cob_id, p.mapping.byte_length, rate))
+        for k, p in enumerate(cfg.rpdos):
+            if p.enabled and p.cob_id not in seen:
+                seen.add(p.cob_id)
+                frames.append(FrameSpec(f"RPDO 0x{p.cob_id:03X}", p.cob_id, p.mapping.byte_length))
+    return budget(frames, rate_hz, bitrate)
+
+
+@dataclass(frozen=True, slots=True)
+class Suggestions:
+    """What would make a layout fit ``limit``.
+
+    Attributes:
+        max_rate_hz: the highest cycle rate at which the layout fits.
+        fd_load: load of the same frames on CAN FD (``fd_data_bitrate``).
+        fd_data_bitrate: data-phase bit rate assumed for ``fd_load``.
+        buses_needed: number of classic buses with the joints split evenly (SYNC on each).
+        load_without_tpdo2: load if TPDO2 (torque rate, statusword) is dropped from the cycle.
+    """
+
+    max_rate_hz: float
+    fd_load: float
+    fd_data_bitrate: float
+    buses_needed: int | None
+    load_without_tpdo2: float
+
+
+def suggest(
+    layout: Sequence[FrameSpec],
+    rate_hz: float,
+    bitrate: float,
+    *,
+    limit: float = DEFAULT_LIMIT,
+    n_joints: int | None = None,
+    fd_data_bitrate: float = DEFAULT_FD_DATA_BITRATE,
+) -> Suggestions:
+    """Alternatives for a layout that does not fit ``limit`` (see ``Suggestions``)."""
+    b = budget(layout, rate_hz, bitrate)
+    max_rate = limit * bitrate / b.bits_per_cycle
+    buses = None
+    if n_joints:
+        for k in range(1, n_joints + 1):
+            per_bus = math.ceil(n_joints / k)
+            if budget(default_frames(per_bus), rate_hz, bitrate).fits(limit):
+                buses = k
+                break
+    lean = [f for f in layout if not f.name.startswith("TPDO2")]
+    return Suggestions(
+        max_rate, fd_load(layout, rate_hz, bitrate, fd_data_bitrate), fd_data_bitrate, buses,
+        budget(lean, rate_hz, bitrate).load,
+    )
+
+
+def format_budget(b: BusBudget) -> str:
+    """The budget as a text table, one line per frame and the total."""
+    lines = [f"{'frame':<22} {'COB-ID':>6} {'bytes':>5} {'bits':>5} {'per cycle':>9} {'load':>7}"]
+    for r in b.rows:
+        f = r.frame
+        lines.append(
+            f"{f.name:<22} 0x{f.cob_id:03X}  {f.data_bytes:>5} {r.bits:>5} {r.bits_per_cycle:>9.1f} {100 * r.load:>6.2f}%"
+        )
+    lines.append(
+        f"{'total':<22} {'':>6} {'':>5} {'':>5} {b.bits_per_cycle:>9.1f} {100 * b.load:>6.2f}%"
+        f"   ({b.rate_hz:g} Hz, {b.bitrate / 1e6:g} Mbit/s)"
+    )
+    return "\n".join(lines)
+
+
+def format_suggestions(s: Suggestions, limit: float) -> str:
+    out = [
+        f"- lower the rate: fits up to {s.max_rate_hz:.0f} Hz",
+        f"- CAN FD (arbitration at the nominal rate, data at {s.fd_data_bitrate / 1e6:g} Mbit/s): "
+        f"{100 * s.fd_load:.1f}%",
+        f"- fewer signals (no TPDO2: torque rate and statusword): {100 * s.load_without_tpdo2:.1f}%",
+    ]
+    if s.buses_needed:
+        out.append(f"- split the joints over {s.buses_needed} buses")
+    return "\n".join(out)
+
+
+LayoutLoader = Callable[[str], Sequence[FrameSpec]]
+
+
+def main(argv: Sequence[str] | None = None, *, load_layout: LayoutLoader | None = None) -> int:
+    """``hilbridge busload``: print the budget; exit 0 if it fits the limit, 2 if not (or bad input).
+
+    ``load_layout`` turns ``--config FILE`` into frames; the project CLI passes its loader.
+    """
+    ap = argparse.ArgumentParser(prog="hilbridge busload", description="Worst-case CAN bus-load budget of the PDO layout.")
+    ap.add_argument("--joints", type=int, default=2, help="number of joints (default 2)")
+    ap.add_argument("--rate-hz", type=float, default=1000.0, help="cycle (SYNC) rate in Hz (default 1000)")
+    ap.add_argument("--bitrate", type=float, default=1_000_000, help="nominal bit rate in bit/s (default 1000000)")
+    ap.add_argument("--limit", type=float, default=DEFAULT_LIMIT, help="allowed load, fraction (default 0.70)")
+    ap.add_argument("--fd-data-bitrate", type=float, default=DEFAULT_FD_DATA_BITRATE,
+                    help="CAN FD data-phase bit rate for the suggestion (default 5000000)")
+    ap.add_argument("--config", default=None, help="a hilbridge configuration file with the layout")
+    args = ap.parse_args(argv)
+    if args.joints < 1 or args.rate_hz <= 0 or args.bitrate <= 0 or not 0 < args.limit <= 1:
+        print("error: --joints >= 1, --rate-hz > 0, --bitrate > 0 and 0 < --limit <= 1 are required")
+        return 2
+    if args.config is not None:
+        if load_layout is None:
+            print("error: --config needs the project CLI (hilbridge busload); use --joints here")
+            return 2
+        layout = tuple(load_layout(args.config))
+        n_joints = None
+    else:
+        layout = default_frames(args.joints)
+        n_joints = args.joints
+    b = budget(layout, args.rate_hz, args.bitrate)
+    print(format_budget(b))
+    if b.fits(args.limit):
+        print(f"fits: {100 * b.load:.1f}% <= {100 * args.limit:.0f}%")
+        return 0
+    print(f"does not fit: {100 * b.load:.1f}% > {100 * args.limit:.0f}%. What would:")
+    s = suggest(layout, args.rate_hz, args.bitrate, limit=args.limit, n_joints=n_joints,
+                fd_data_bitrate=args.fd_data_bitrate)
+    print(format_suggestions(s, args.limit))
+    return 2
+
+
+__all__ = [
+    "BudgetRow", "BusBudget", "FrameSpec", "Suggestions", "budget", "budget_for_layout",
+    "classic_frame_bits", "default_frames", "fd_frame_time_s", "fd_load", "format_budget",
+    "main", "suggest",
+]

@@ -1,0 +1,125 @@
+"""SI <-> raw conversions of the cyclic signals (pure, saturating with a flag).
+
+Resolutions (one count of the raw integer):
+
+=================  ==========  =====================  ==================  ====================
+signal             object      type                   one count           range
+=================  ==========  =====================  ==================  ====================
+link position      0x2020      INTEGER24              2 pi / 2^20 rad     +-8 turns (+-50.3 rad)
+motor position     0x2021      INTEGER24 (link side)  2 pi / 2^20 rad     +-8 turns
+joint torque       0x2022      INTEGER16              0.01 N m            +-327.67 N m
+torque rate        0x2023      INTEGER16              0.1 N m / s         +-3276.7 N m / s
+motor torque cmd   0x2000      INTEGER16              0.01 N m            +-327.67 N m
+=================  ==========  =====================  ==================  ====================
+
+Rounding is to nearest; a value beyond the range saturates to the end of the range and sets
+``saturated`` so the caller can count it (the bridge must not wrap a position silently).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from hilbridge.errors import NonFiniteSignalError, ProtocolError
+from hilbridge.protocol.constants import (
+    OD_JOINT_TORQUE,
+    OD_JOINT_TORQUE_RATE,
+    OD_LINK_POSITION,
+    OD_MOTOR_POSITION,
+    OD_MOTOR_TORQUE_CMD,
+)
+
+
+@dataclass(frozen=True, slots=True)
+class Scaled:
+    """A raw value and whether the SI value had to be clipped to fit."""
+
+    raw: int
+    saturated: bool
+
+
+@dataclass(frozen=True, slots=True)
+class Signal:
+    """A fixed-point signal: ``si = raw * resolution``.
+
+    Attributes:
+        name: signal name (for messages).
+        index: the object carrying it.
+        resolution: SI units per count.
+        bits: raw width.
+        signed: two's complement raw.
+        unit: SI unit, for documentation.
+    """
+
+    name: str
+    index: int
+    resolution: float
+    bits: int
+    signed: bool = True
+    unit: str = ""
+
+    @property
+    def raw_min(self) -> int:
+        return -(1 << (self.bits - 1)) if self.signed else 0
+
+    @property
+    def raw_max(self) -> int:
+        return (1 << (self.bits - 1)) - 1 if self.signed else (1 << self.bits) - 1
+
+    def encode(self, value: float) -> Scaled:
+        """Raw count for an SI value, saturated to the raw range; NaN/inf raise NonFiniteSignalError."""
+        return to_raw(self, value)
+
+    def decode(self, raw: int) -> float:
+        """SI value of a raw count."""
+        return from_raw(self, raw)
+
+
+def to_raw(signal: Signal, value: float) -> Scaled:
+    """Raw count for an SI value (round to nearest, saturate with a flag)."""
+    if not math.isfinite(value):
+        raise NonFiniteSignalError(signal.name, value)
+    r = round(value / signal.resolution)
+    if r > signal.raw_max:
+        return Scaled(signal.raw_max, True)
+    if r < signal.raw_min:
+        return Scaled(signal.raw_min, True)
+    return Scaled(int(r), False)
+
+
+def from_raw(signal: Signal, raw: int) -> float:
+    """SI value of a raw count; ``ProtocolError`` if the count is outside the raw range."""
+    if not signal.raw_min <= raw <= signal.raw_max:
+        raise ProtocolError(f"{signal.name}: raw {raw} outside {signal.raw_min}..{signal.raw_max}")
+    return raw * signal.resolution
+
+
+POSITION_RAD_PER_COUNT = 2.0 * math.pi / (1 << 20)
+
+LINK_POSITION = Signal("link_position_rad", OD_LINK_POSITION, POSITION_RAD_PER_COUNT, 24, unit="rad")
+MOTOR_POSITION = Signal("motor_position_rad", OD_MOTOR_POSITION, POSITION_RAD_PER_COUNT, 24, unit="rad")
+JOINT_TORQUE = Signal("joint_torque_nm", OD_JOINT_TORQUE, 0.01, 16, unit="N m")
+JOINT_TORQUE_RATE = Signal("joint_torque_rate_nm_per_s", OD_JOINT_TORQUE_RATE, 0.1, 16, unit="N m/s")
+MOTOR_TORQUE = Signal("motor_torque_nm", OD_MOTOR_TORQUE_CMD, 0.01, 16, unit="N m")
+
+ALL_SIGNALS = (LINK_POSITION, MOTOR_POSITION, JOINT_TORQUE, JOINT_TORQUE_RATE, MOTOR_TORQUE)
+
+
+def permille_to_nm(permille: int, rated_torque_mnm: int) -> float:
+    """Torque in N m of a CiA 402 per-mille value (0x6071/0x6072/0x6077); rated torque 0x6076 in mN m."""
+    return permille * rated_torque_mnm / 1e6
+
+
+def nm_to_permille(torque_nm: float, rated_torque_mnm: int) -> Scaled:
+    """Per mille of rated torque (INTEGER16), saturated; for 0x6077 'torque actual value'."""
+    if not math.isfinite(torque_nm):
+        raise NonFiniteSignalError("torque_permille", torque_nm)
+    if rated_torque_mnm <= 0:
+        raise ProtocolError(f"rated torque {rated_torque_mnm} mN m must be positive")
+    r = round(torque_nm * 1e6 / rated_torque_mnm)
+    if r > 32767:
+        return Scaled(32767, True)
+    if r < -32768:
+        return Scaled(-32768, True)
+    return Scaled(int(r), False)
