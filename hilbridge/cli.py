@@ -1,0 +1,156 @@
+"""``hilbridge``: command-line entry point (``hilbridge --help``)."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from pathlib import Path
+
+from hilbridge.errors import HilbridgeError
+
+
+def _add_config(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", metavar="FILE", help="experiment config (YAML); default configs/lwr2.yaml")
+
+
+def _load(args, *, periods: int | None = None):
+    from hilbridge.config import load_config
+
+    cfg = load_config(args.config)
+    if periods:
+        cfg = dataclasses.replace(cfg, experiment=dataclasses.replace(cfg.experiment, periods=periods))
+    return cfg
+
+
+def cmd_demo(args) -> int:
+    """The paper's experiment on the default robot; see ``hilbridge demo --help``."""
+    from hilbridge.experiment.paper import run_experiment
+    from hilbridge.experiment.report import claims_table
+    from hilbridge.experiment.runner import stderr_progress
+
+    cfg = _load(args, periods=args.periods)
+    factory, transport, extra = None, "direct", {}
+    if args.transport != "direct":
+        from hilbridge.busrun import bus_link_factory
+
+        factory, transport, extra = bus_link_factory(cfg, interface=args.transport, channel=args.channel,
+                                                     out_dir=Path(args.out), embedded=True)
+    print(f"[hilbridge] running the paper's experiment ({transport}), outputs in {args.out}", file=sys.stderr)
+    summary = run_experiment(cfg, args.out, link_factory=factory, transport=transport,
+                             progress=stderr_progress, extra=extra)
+    print(claims_table(summary))
+    print(f"\nwrote {args.out}/summary.json, report.md and figures")
+    ok = all(c["passed"] for c in summary["claims"])
+    return 0 if ok or not args.check else 1
+
+
+def cmd_run(args) -> int:
+    """The experiment against drives already on a bus (firmware-sim in another process, or real)."""
+    from hilbridge.busrun import bus_link_factory
+    from hilbridge.experiment.paper import run_experiment
+    from hilbridge.experiment.report import claims_table
+    from hilbridge.experiment.runner import stderr_progress
+
+    cfg = _load(args, periods=args.periods)
+    factory, transport, extra = bus_link_factory(cfg, interface=args.interface, channel=args.channel,
+                                                 out_dir=Path(args.out), embedded=False)
+    summary = run_experiment(cfg, args.out, link_factory=factory, transport=transport,
+                             progress=stderr_progress, extra=extra)
+    print(claims_table(summary))
+    ok = all(c["passed"] for c in summary["claims"])
+    return 0 if ok or not args.check else 1
+
+
+def cmd_ka_scan(args) -> int:
+    """Measure the adaptation for several K_a scales (the units question of NOTES.md)."""
+    from hilbridge.experiment.paper import run_experiment
+    from hilbridge.experiment.runner import stderr_progress
+
+    base = _load(args, periods=args.periods)
+    rows = []
+    for scale in args.scales:
+        cfg = dataclasses.replace(base, control=dataclasses.replace(base.control, ka_scale=scale))
+        s = run_experiment(cfg, Path(args.out) / f"ka_{scale:g}", laws=("nonadaptive", "adaptive"),
+                           progress=stderr_progress, figures=False)
+        a = s["runs"]["adaptive"]
+        c = {x["claim"].split(":")[0]: x for x in s["claims"]}
+        rows.append((scale, a["p_hat_per_period"][0][0], a["p_hat_final"][0], a["rms_s_per_period"][-1],
+                     all(x["passed"] for x in s["claims"])))
+    print("| K_a scale | m_hat end of period 1 (kg) | m_hat final (kg) | last-period RMS s adaptive (rad/s) | claims hold |")
+    print("|---|---|---|---|---|")
+    for scale, m1, mf, rms, ok in rows:
+        print(f"| {scale:g} | {m1:.3f} | {mf:.3f} | {', '.join(f'{x:.4f}' for x in rms)} | {'yes' if ok else 'no'} |")
+    return 0
+
+
+def cmd_busload(args) -> int:
+    from hilbridge.protocol import busload
+
+    argv = list(args.rest)
+    if args.config:
+        from hilbridge.config import load_config
+
+        cfg = load_config(args.config)
+        argv = ["--joints", str(cfg.n_joints), "--rate-hz", f"{1.0 / cfg.control.period_s:g}",
+                "--bitrate", str(cfg.bus.bitrate_bit_per_s), *argv]
+    return busload.main(argv)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="hilbridge", description=__doc__.split("\n")[0] + " Hardware-in-the-loop "
+                                "bridge over CAN (CANopen CiA 301/402) for flexible-joint robots.")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    d = sub.add_parser("demo", help="run the paper's experiment (baseline, non-adaptive, adaptive) and write "
+                       "summary.json, report.md and figures")
+    _add_config(d)
+    d.add_argument("--out", default="out/demo", help="output folder (default out/demo)")
+    d.add_argument("--periods", type=int, help="trajectory periods per run (default: from the config)")
+    d.add_argument("--transport", default="virtual", choices=["direct", "virtual"],
+                   help="direct: plant coupled directly; virtual: the emulated drives on python-can's "
+                        "in-process virtual bus (default)")
+    d.add_argument("--channel", default="hilbridge-demo", help="virtual bus channel name")
+    d.add_argument("--check", action="store_true", help="exit 1 when a claim of the paper does not hold")
+    d.set_defaults(func=cmd_demo)
+
+    r = sub.add_parser("run", help="run the experiment against drives already on a bus")
+    _add_config(r)
+    r.add_argument("--interface", required=True, help="python-can interface (socketcan, virtual, pcan, ...)")
+    r.add_argument("--channel", required=True, help="python-can channel (vcan0, can0, ...)")
+    r.add_argument("--out", default="out/run", help="output folder (default out/run)")
+    r.add_argument("--periods", type=int, help="trajectory periods per run (default: from the config)")
+    r.add_argument("--check", action="store_true", help="exit 1 when a claim of the paper does not hold")
+    r.set_defaults(func=cmd_run)
+
+    k = sub.add_parser("ka-scan", help="measure the adaptation for several scales of the published K_a")
+    _add_config(k)
+    k.add_argument("--scales", type=float, nargs="+", default=[1.0, 57.3, 300.0, 1000.0, 3000.0])
+    k.add_argument("--periods", type=int, default=4)
+    k.add_argument("--out", default="out/ka-scan")
+    k.set_defaults(func=cmd_ka_scan)
+
+    b = sub.add_parser("busload", help="worst-case bus load of the PDO layout; refuses a layout that cannot fit",
+                       add_help=False)
+    _add_config(b)
+    b.add_argument("rest", nargs=argparse.REMAINDER, help="options of the bus-load budget (--help for them)")
+    b.set_defaults(func=cmd_busload)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except HilbridgeError as err:
+        print(f"hilbridge: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("hilbridge: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,143 @@
+"""The paper's experiment end to end: every law on the same trajectory, summary, claims, outputs.
+
+Outputs in ``out_dir``: ``summary.json``, ``report.md`` and the paper's figures 2-5 as PNG
+(``fig2_desired_trajectory.png``, ``fig3_s_nonadaptive.png``, ``fig4_s_adaptive.png``,
+``fig5_p_hat.png``) plus ``fig_s_baseline.png``. Files are written as soon as their data exist,
+so a run that fails half way leaves the completed runs' results readable.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+from pathlib import Path
+from typing import Callable, ContextManager
+
+import numpy as np
+
+from hilbridge.config import HilConfig
+from hilbridge.experiment.runner import DirectLink, DriveLink, ProgressFn, RunResult, run_law
+from hilbridge.experiment.trajectory import SumOfSines, make_trajectory
+from hilbridge.model.robot import RobotModel, build_robot
+
+LinkFactory = Callable[[str, SumOfSines], ContextManager[DriveLink]]
+
+# The paper's claims, as measured thresholds (issue 2).
+CLAIM_RMS_RATIO = 0.2
+CLAIM_FIRST_PERIOD_FRACTION = 0.8
+CLAIM_MASS_TOLERANCE = 0.10
+
+
+def direct_link_factory(cfg: HilConfig, robot: RobotModel) -> LinkFactory:
+    """A fresh plant at rest at the trajectory's start for every run, coupled directly."""
+    from firmware_sim.physics import build_plant
+
+    @contextlib.contextmanager
+    def factory(law: str, traj: SumOfSines):
+        plant = build_plant(cfg, robot=robot)
+        plant.reset_at_rest(traj(0.0)[0])
+        yield DirectLink(plant, cfg.control.period_s)
+
+    return factory
+
+
+def run_summary(result: RunResult) -> dict:
+    p = result.p_hat_per_period()
+    return {
+        "rms_s_per_period": result.rms_s_per_period(),
+        "p_hat_per_period": p,
+        "p_hat_final": result.p_hat[-1].tolist() if len(result.p_hat) else [],
+        "cycles": result.cycles,
+        "torque_clamped_cycles": result.torque_clamped,
+        "desired_clamped_cycles": result.desired_clamped,
+        "adapting_cycles": result.adapting_cycles,
+        "wall_time_s": round(result.wall_time_s, 3),
+        **{k: v for k, v in result.link_stats.items()},
+    }
+
+
+def check_claims(summary: dict) -> list[dict]:
+    """The paper's claims, measured on a summary: a list of {claim, measured, threshold, passed}."""
+    runs = summary["runs"]
+    out: list[dict] = []
+    if "adaptive" in runs and "nonadaptive" in runs:
+        a = np.asarray(runs["adaptive"]["rms_s_per_period"][-1])
+        n = np.asarray(runs["nonadaptive"]["rms_s_per_period"][-1])
+        ratio = (a / n).tolist()
+        out.append({"claim": "adaptation improves tracking: last-period RMS(s) adaptive / non-adaptive, per joint",
+                    "measured": [round(r, 4) for r in ratio], "threshold": f"<= {CLAIM_RMS_RATIO}",
+                    "passed": bool(np.all(a <= CLAIM_RMS_RATIO * n))})
+    if "adaptive" in runs:
+        per = runs["adaptive"]["p_hat_per_period"]
+        final_m = runs["adaptive"]["p_hat_final"][0]
+        first = per[0][0] / final_m if final_m else float("nan")
+        out.append({"claim": "adaptation happens mainly in the first period: m_hat(end of period 1) / m_hat(final)",
+                    "measured": round(first, 4), "threshold": f">= {CLAIM_FIRST_PERIOD_FRACTION}",
+                    "passed": bool(first >= CLAIM_FIRST_PERIOD_FRACTION)})
+        m_true = summary["p_true_unknown"][0]
+        err = abs(final_m - m_true) / m_true
+        out.append({"claim": "m_hat ends within 10 % of the true load mass: |m_hat - m| / m",
+                    "measured": round(err, 4), "threshold": f"<= {CLAIM_MASS_TOLERANCE}",
+                    "passed": bool(err <= CLAIM_MASS_TOLERANCE)})
+    return out
+
+
+def _write_json(path: Path, data: dict) -> None:
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(data, indent=2))
+    os.replace(tmp, path)  # atomic: a reader never sees half a file
+
+
+def run_experiment(cfg: HilConfig, out_dir: str | Path, *, link_factory: LinkFactory | None = None,
+                   periods: int | None = None, laws: tuple[str, ...] | None = None,
+                   transport: str = "direct", progress: ProgressFn | None = None,
+                   figures: bool = True, extra: dict | None = None) -> dict:
+    """Run every law, write the outputs, return the summary (with its ``claims``)."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    robot = build_robot(cfg)
+    traj = make_trajectory(cfg.trajectory, robot, source=cfg.source_path)
+    periods = periods or cfg.experiment.periods
+    laws = laws or cfg.experiment.laws
+    factory = link_factory or direct_link_factory(cfg, robot)
+    summary: dict = {
+        "config": cfg.source_path,
+        "transport": transport,
+        "period_s": cfg.control.period_s,
+        "trajectory_period_s": traj.period_s,
+        "periods": periods,
+        "cycles": int(round(traj.period_s / cfg.control.period_s)) * periods,
+        "ka_used": (cfg.control.ka_scale * np.asarray(cfg.control.ka_published)).tolist(),
+        "ka_scale": cfg.control.ka_scale,
+        "unknown_parameters": list(robot.unknown_names),
+        "p_true_unknown": robot.p_true_unknown.tolist(),
+        "trajectory": {"center_rad": traj.center_rad.tolist(), "amplitude_rad": traj.amplitude_rad.tolist(),
+                       "harmonics": traj.harmonics.tolist()},
+        "runs": {},
+        **(extra or {}),
+    }
+    results: dict[str, RunResult] = {}
+    frames = misses = 0
+    for law in laws:
+        with factory(law, traj) as link:
+            res = run_law(cfg, robot, law, link, traj, periods=periods, progress=progress)
+        results[law] = res
+        summary["runs"][law] = run_summary(res)
+        frames += int(res.link_stats.get("frames", 0))
+        misses += int(res.link_stats.get("deadline_misses", 0))
+        summary["frames"], summary["deadline_misses"] = frames, misses
+        _write_json(out / "summary.json", summary)
+    summary["claims"] = check_claims(summary)
+    _write_json(out / "summary.json", summary)
+    np.savez_compressed(out / "signals.npz", **{f"{law}_{k}": getattr(r, k) for law, r in results.items()
+                                                  for k in ("t", "q_d", "q", "s", "tau", "tau_m", "p_hat")})
+    if figures:
+        from hilbridge.experiment.figures import write_figures
+
+        summary["figures"] = write_figures(out, traj, results, robot)
+    from hilbridge.experiment.report import write_report
+
+    write_report(out / "report.md", summary)
+    _write_json(out / "summary.json", summary)
+    return summary
