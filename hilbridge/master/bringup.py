@@ -8,12 +8,12 @@ names the object and the abort code.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 from hilbridge.errors import BringUpError, HilbridgeError, NodeFaultError, SdoAbortError
-from hilbridge.protocol import scaling
 from hilbridge.protocol.cia402 import Command, state_from_statusword
 from hilbridge.protocol.constants import (
     MASTER_NODE_ID,
@@ -161,16 +161,25 @@ def configure_pdos(sdo: SdoClient, pdos: NodePdos) -> None:
             disable_pdo(sdo, base_comm + k)
 
 
+def torque_limit_permille(limit_nm: float, rated_mnm: int) -> int | None:
+    """0x6072 (per mille of rated torque, UNSIGNED16) for a limit in N m, rounded down so that
+    the drive never allows more than asked; None if it does not fit or the rated torque is 0."""
+    if rated_mnm <= 0 or not 0 <= limit_nm < float("inf"):
+        return None
+    permille = math.floor(limit_nm * 1e6 / rated_mnm + 1e-9)
+    return permille if permille <= 0xFFFF else None
+
+
 def configure_drive(sdo: SdoClient, config: BringUpConfig) -> None:
     """Parameters: cyclic synchronous torque, torque limit, heartbeats, loss-of-master reaction."""
     def go() -> None:
         sdo.write_int(OD_MODES_OF_OPERATION, 0, OperationMode.CYCLIC_SYNC_TORQUE, 1)
         rated_mnm = sdo.read_uint(OD_RATED_TORQUE, 0)
-        limit = scaling.nm_to_permille(config.torque_limit_nm, rated_mnm)
-        if limit.saturated or limit.raw < 0:
+        permille = torque_limit_permille(config.torque_limit_nm, rated_mnm)
+        if permille is None:
             raise BringUpError(f"node {sdo.node_id}: torque limit {config.torque_limit_nm} N m does not fit 0x6072 "
-                               f"(rated torque {rated_mnm} mN m)")
-        sdo.write_uint(OD_MAX_TORQUE, 0, limit.raw, 2)
+                               f"(rated torque 0x6076 = {rated_mnm} mN m)")
+        sdo.write_uint(OD_MAX_TORQUE, 0, permille, 2)
         sdo.write_int(OD_ABORT_CONNECTION, 0, int(config.abort_connection), 2)
         consumer_ms = round(config.consumer_time_s * 1e3)
         sdo.write_uint(OD_CONSUMER_HEARTBEAT, 1, (config.master_id << 16) | consumer_ms, 4)
