@@ -45,15 +45,11 @@ class FakePlant:
 
 
 def _identity():
-    """(vendor, product) the emulated drive reports: from its EDS through the protocol's od module."""
-    try:
-        from hilbridge.protocol import od  # noqa: PLC0415
-        dev = od.load() if hasattr(od, "load") else None
-        if dev is not None and hasattr(dev, "default"):
-            return dev.default(0x1018, 1), dev.default(0x1018, 2)
-    except Exception:  # noqa: BLE001 - fall back to the EDS defaults
-        pass
-    return 0x00000A11, 0x00000001
+    """(vendor, product) the emulated drive reports: the EDS defaults, through the protocol's od module."""
+    from hilbridge.protocol.od import load_dictionary  # noqa: PLC0415
+
+    defaults = load_dictionary(1).defaults()
+    return int(defaults[(0x1018, 1)]), int(defaults[(0x1018, 2)])
 
 
 def _host(bus, plant):

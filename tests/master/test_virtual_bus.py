@@ -159,3 +159,29 @@ def test_consecutive_misses_stop_the_run(rig):
             drive.drop = 10
             for _ in range(10):
                 cmd = control(m.exchange(cmd)) if not np.isnan(cmd.motor_torque_nm).any() else DriveCommands(np.zeros(3))
+
+
+def test_ctrl_c_leaves_drives_safe_and_says_why(rig):
+    drive, bus = rig
+    with pytest.raises(KeyboardInterrupt):
+        with Master(bus, config()) as m:
+            m.bring_up()
+            cmd = control(m.exchange(None))
+            m.send_commands(cmd.motor_torque_nm)
+            raise KeyboardInterrupt
+    assert m.shutdown_report.reason == "interrupted (Ctrl-C)"
+    assert all(drive.state[n] == Cia402State.SWITCH_ON_DISABLED for n in NODES)
+    assert all(drive.nmt[n] == NmtState.PRE_OPERATIONAL for n in NODES)
+    assert m.shutdown("later") == "interrupted (Ctrl-C)"  # idempotent
+    assert m.network.closed
+
+
+def test_shutdown_survives_a_dead_node(rig):
+    drive, bus = rig
+    with Master(bus, config(shutdown_sdo_timeout_s=0.02)) as m:
+        m.bring_up()
+        m.exchange(None)
+        drive.silent.add(2)
+        reason = m.shutdown("test: node 2 died")
+    assert reason.startswith("test: node 2 died") and "node 2" in reason and "0x6040" in reason
+    assert drive.state[1] == Cia402State.SWITCH_ON_DISABLED and drive.state[3] == Cia402State.SWITCH_ON_DISABLED
