@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 from hilbridge.errors import BringUpError, HilbridgeError, NodeFaultError, SdoAbortError
