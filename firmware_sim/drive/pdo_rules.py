@@ -1,0 +1,106 @@
+"""Write rules of the PDO communication and mapping parameters (CiA 301 §7.5.2.35..38).
+
+Mapping may be changed only while the PDO is disabled (COB-ID bit 31 set) and its entry count
+(sub 0) is 0; the count is checked against the 64-bit payload when written. A COB-ID with bit
+31 set may carry a new identifier (the PDO is being disabled and moved at once, which masters
+do in one write); a COB-ID that keeps the PDO enabled must not change its identifier.
+"""
+
+from __future__ import annotations
+
+from hilbridge.protocol.constants import (
+    DUMMY_BITS,
+    OD_RPDO_COMM,
+    OD_RPDO_MAP,
+    OD_TPDO_COMM,
+    OD_TPDO_MAP,
+    PDO_COB_DISABLED,
+    SdoAbort,
+)
+from hilbridge.protocol.pdo import MAX_PDO_BITS, MapEntry, PdoMapping
+
+from .objects import ObjectStore, Value
+
+N_PDOS = 4
+
+
+def is_rpdo_comm(index: int) -> bool:
+    return OD_RPDO_COMM <= index < OD_RPDO_COMM + N_PDOS
+
+
+def is_tpdo_comm(index: int) -> bool:
+    return OD_TPDO_COMM <= index < OD_TPDO_COMM + N_PDOS
+
+
+def comm_of_map(index: int) -> int:
+    return index - 0x200  # 0x1600 -> 0x1400, 0x1A00 -> 0x1800
+
+
+def mapping_of(store: ObjectStore, map_index: int) -> PdoMapping:
+    """The mapping in force (entries 1..count) with signedness from the dictionary."""
+    count = int(store.get(map_index, 0))
+    entries = []
+    for k in range(1, count + 1):
+        raw = int(store.get(map_index, k))
+        e = MapEntry.from_raw(raw)
+        if not e.is_dummy:
+            o = store.dictionary.get(e.index, e.sub)
+            e = MapEntry(e.index, e.sub, e.bit_length, bool(o and o.signed))
+        entries.append(e)
+    return PdoMapping(tuple(entries))
+
+
+def install(store: ObjectStore) -> None:
+    """Register the validators of every PDO parameter on the store."""
+    for k in range(N_PDOS):
+        store.validators[OD_RPDO_COMM + k] = lambda i, s, v: _comm(store, i, s, v, rx=True)
+        store.validators[OD_TPDO_COMM + k] = lambda i, s, v: _comm(store, i, s, v, rx=False)
+        store.validators[OD_RPDO_MAP + k] = lambda i, s, v: _map(store, i, s, v, rx=True)
+        store.validators[OD_TPDO_MAP + k] = lambda i, s, v: _map(store, i, s, v, rx=False)
+
+
+def _comm(store: ObjectStore, index: int, sub: int, value: Value, *, rx: bool) -> None:
+    v = int(value)
+    if sub == 1:
+        if v & 0x2000_0000 or v & 0x1FFF_F800:  # 29-bit ids are not supported
+            raise store.abort(index, sub, SdoAbort.INVALID_VALUE)
+        old = int(store.get(index, 1))
+        if not v & PDO_COB_DISABLED and not old & PDO_COB_DISABLED and (v & 0x7FF) != (old & 0x7FF):
+            raise store.abort(index, sub, SdoAbort.INVALID_VALUE)
+    elif sub == 2:
+        ok = (0 <= v <= 240 or v in (254, 255)) if rx else 1 <= v <= 240
+        if not ok:
+            raise store.abort(index, sub, SdoAbort.INVALID_VALUE)
+
+
+def _map(store: ObjectStore, index: int, sub: int, value: Value, *, rx: bool) -> None:
+    comm = comm_of_map(index)
+    if not int(store.get(comm, 1)) & PDO_COB_DISABLED:
+        raise store.abort(index, sub, SdoAbort.CANNOT_STORE_STATE)
+    v = int(value)
+    if sub == 0:
+        if v > 8:
+            raise store.abort(index, sub, SdoAbort.VALUE_TOO_HIGH)
+        bits = 0
+        for k in range(1, v + 1):
+            e = MapEntry.from_raw(int(store.get(index, k)))
+            if e.bit_length == 0:
+                raise store.abort(index, sub, SdoAbort.NOT_MAPPABLE)
+            bits += e.bit_length
+        if bits > MAX_PDO_BITS:
+            raise store.abort(index, sub, SdoAbort.PDO_LENGTH)
+        return
+    if int(store.get(index, 0)) != 0:
+        raise store.abort(index, sub, SdoAbort.CANNOT_STORE_STATE)
+    e = MapEntry.from_raw(v)
+    if v == 0:
+        return  # clearing an entry is always allowed
+    if e.is_dummy:
+        if e.bit_length != DUMMY_BITS[e.index]:
+            raise store.abort(index, sub, SdoAbort.NOT_MAPPABLE)
+        return
+    o = store.dictionary.get(e.index, e.sub)
+    if o is None or not o.pdo_mappable or o.bit_length != e.bit_length:
+        raise store.abort(index, sub, SdoAbort.NOT_MAPPABLE)
+    if (rx and not o.writable) or (not rx and not o.readable):
+        raise store.abort(index, sub, SdoAbort.NOT_MAPPABLE)
