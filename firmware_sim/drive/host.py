@@ -154,6 +154,11 @@ class DriveHost:
         with self._lock:
             return np.array([self.nodes[n].applied_torque_nm for n in self.node_ids])
 
+    def inject_fault(self, node_id: int, code: int = EmcyCode.GENERIC) -> None:
+        """Fault injection: drive ``node_id`` raises a fault with EMCY ``code`` (sent at once)."""
+        with self._lock:
+            self._send(self.nodes[node_id].inject_fault(code))
+
     def _spawn(self, target, name: str) -> None:
         t = threading.Thread(target=target, name=name, daemon=True)
         t.start()
