@@ -201,10 +201,12 @@ class DriveHost:
                     self.counters.foreign += 1
                     self.log.debug("foreign frame %s", frame)
                     return
+                bad = False
                 for node in takers:
                     before = node.counters.malformed
                     self._send(node.handle(frame, now))
-                    self.counters.malformed += node.counters.malformed - before
+                    bad |= node.counters.malformed != before
+                self.counters.malformed += bad  # once per frame, however many nodes saw it
         except Exception as err:  # noqa: BLE001 - the receive thread must survive any bug
             self._error(f"frame {frame} raised {err!r}")
 
