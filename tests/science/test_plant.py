@@ -1,0 +1,107 @@
+"""The flexible-joint plant: energy, zero-order hold, the closed boundary layer (22)."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from firmware_sim.physics import FlexibleJointPlant, PlantState
+
+
+def _perturbed(plant, seed=0):
+    rng = np.random.default_rng(seed)
+    n = plant.n_joints
+    q = rng.uniform(-1, 1, n)
+    plant.set_state(PlantState(q, rng.uniform(-1, 1, n), q + rng.uniform(-5e-3, 5e-3, n), rng.uniform(-1, 1, n)))
+
+
+def _energy_drift(robot, substeps, seconds=2.0, period=1e-3):
+    plant = FlexibleJointPlant(robot, period_substeps=substeps)
+    _perturbed(plant)
+    e0 = plant.energy()
+    for _ in range(int(seconds / period)):
+        plant.advance(np.zeros(plant.n_joints), period)
+    return abs(plant.energy() - e0) / abs(e0)
+
+
+@pytest.mark.parametrize("name", ["robot2", "robot7"])
+def test_unforced_undamped_plant_conserves_energy_to_rk4_order(request, name):
+    robot = request.getfixturevalue(name)
+    coarse = _energy_drift(robot, 2)
+    fine = _energy_drift(robot, 4)
+    assert coarse < 1e-4
+    # RK4: halving the step divides the error by about 2^4 (at least 8 allowing for round-off)
+    assert fine < coarse / 8 or fine < 1e-11
+
+
+def test_zero_order_hold_static_equilibrium(robot2):
+    """At rest with the springs pre-loaded for gravity and tau_m = tau, nothing moves."""
+    plant = FlexibleJointPlant(robot2)
+    q0 = np.array([0.6, 0.8])
+    plant.reset_at_rest(q0)
+    tau = plant.joint_torque()
+    for _ in range(500):
+        plant.advance(tau, 1e-3)
+    np.testing.assert_allclose(plant.state.q, q0, atol=1e-9)
+
+
+def test_closed_boundary_layer_eigenvalues_match_equation_22(cfg2, robot2):
+    """Small-signal test: linearise the plant with the torque loop (21) closed (exact torque and
+    rate, tau_d held) about rest; the non-zero eigenvalues are those of (22) in real time:
+    y'' + K J^-1 (eps K_d) y' + K J^-1 (I + J M^-1 + K_p) y = 0."""
+    robot = dataclasses.replace(robot2)
+    robot.true.gravity.linear[:] = 0.0  # (22) neglects the gravity gradient; exact without gravity
+    try:
+        plant = FlexibleJointPlant(robot)
+        n = plant.n_joints
+        kp = np.asarray(cfg2.control.kp)
+        ekd = np.asarray(cfg2.control.eps_kd_s)
+        K, J = robot.stiffness_nm_per_rad, robot.motor_inertia_kg_m2
+        q0 = np.array([0.6, 0.8])
+        tau_d = np.zeros(n)
+
+        def closed(x):
+            q, v, th, w = x[:n], x[n:2 * n], x[2 * n:3 * n], x[3 * n:]
+            tau = K * (th - q)
+            tau_dot = K * (w - v)
+            tau_m = tau_d - kp * (tau - tau_d) - ekd * tau_dot
+            return plant._deriv(x, tau_m)
+
+        x0 = np.concatenate([q0, np.zeros(3 * n)])
+        x0[2 * n:3 * n] = q0
+        h = 1e-7
+        A = np.column_stack([(closed(x0 + h * e) - closed(x0 - h * e)) / (2 * h) for e in np.eye(4 * n)])
+        got = np.linalg.eigvals(A)
+        got = np.sort_complex(got[np.abs(got) > 1.0])
+
+        from hilbridge.model import Dynamics
+
+        M = Dynamics(robot.true).mass_matrix(q0)
+        stiff = np.diag(K / J) @ (np.eye(n) + np.diag(J) @ np.linalg.inv(M) + np.diag(kp))
+        B = np.block([[np.zeros((n, n)), np.eye(n)], [-stiff, -np.diag(K / J * ekd)]])
+        want = np.sort_complex(np.linalg.eigvals(B))
+        assert len(got) == 2 * n
+        np.testing.assert_allclose(got, want, rtol=1e-5)
+        assert np.all(want.real < 0)
+    finally:
+        robot.true.gravity.linear[:] = cfg2.robot.gravity_m_per_s2
+
+
+def test_sensors_quantise_and_estimate_rate(cfg2, robot2):
+    from firmware_sim.physics import build_plant
+
+    plant = build_plant(cfg2, robot=robot2)
+    plant.reset_at_rest(np.array([0.6, 0.8]))
+    m = plant.sense()
+    res = cfg2.sensors.link_encoder_resolution_rad
+    np.testing.assert_allclose(np.round(m.link_position_rad / res) * res, m.link_position_rad, atol=1e-15)
+    np.testing.assert_allclose(m.link_position_rad, [0.6, 0.8], atol=res)
+    # a constant torque ramp of 100 N m/s is estimated by the drive to within the noise
+    z = dataclasses.replace(cfg2.sensors, torque_noise_nm=0.0, torque_resolution_nm=0.0)
+    from firmware_sim.physics import DriveSensors
+
+    s = DriveSensors(z, 2, period_s=1e-3)
+    st = plant.state
+    for k in range(200):
+        out = s.sample(st, np.array([100.0, -50.0]) * k * 1e-3, np.zeros(2))
+    np.testing.assert_allclose(out.joint_torque_rate_nm_per_s, [100.0, -50.0], rtol=1e-6)
