@@ -99,6 +99,11 @@ class SdoServer:
         if k is SdoKind.DOWNLOAD_INITIATE:
             self._t = None
             if m.expedited:
+                if m.size is None:  # size not indicated: only a 4-byte object can take it unambiguously
+                    info = obj.check_write(m.index, m.sub, None)
+                    bits = getattr(info, "bit_length", None)
+                    if bits is not None and bits != 32:
+                        return self._abort(m.index, m.sub, SdoAbort.LENGTH_MISMATCH)
                 obj.write(m.index, m.sub, m.data)
                 return codec.sdo_download_response(n, m.index, m.sub)
             obj.check_write(m.index, m.sub, m.size)

@@ -268,9 +268,9 @@ def _initiate(kind: SdoKind, node: int, srv: bool, d: bytes) -> SdoMessage:
     cmd = d[0]
     index, sub = struct.unpack_from("<HB", d, 1)
     expedited, size_ind = bool(cmd & 0x02), bool(cmd & 0x01)
-    if expedited:
+    if expedited:  # without size indicated all 4 bytes are passed on and size is None
         n = 4 - ((cmd >> 2) & 0x3) if size_ind else 4
-        return SdoMessage(kind, node, srv, index, sub, d[4 : 4 + n], True, n)
+        return SdoMessage(kind, node, srv, index, sub, d[4 : 4 + n], True, n if size_ind else None)
     size = struct.unpack_from("<I", d, 4)[0] if size_ind else None
     return SdoMessage(kind, node, srv, index, sub, size=size)
 

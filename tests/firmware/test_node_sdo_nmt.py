@@ -78,6 +78,7 @@ def test_segmented_download_to_u32(script, node):
     (F(0x605, "4011200000000000"), abort(0x2011, 0, SdoAbort.WRITE_ONLY)),
     (F(0x605, "2740600001020300"), abort(0x6040, 0, SdoAbort.LENGTH_TOO_HIGH)),
     (F(0x605, "2F40600001000000"), abort(0x6040, 0, SdoAbort.LENGTH_TOO_LOW)),
+    (F(0x605, "2240600006000000"), abort(0x6040, 0, SdoAbort.LENGTH_MISMATCH)),  # expedited, size not indicated
     (F(0x605, "2B726000E9030000"), abort(0x6072, 0, SdoAbort.VALUE_TOO_HIGH)),  # 1001 per mille
     (F(0x605, "2376600000000000"), abort(0x6076, 0, SdoAbort.VALUE_TOO_LOW)),  # rated torque 0
     (F(0x605, "2F60600008000000"), abort(0x6060, 0, SdoAbort.INVALID_VALUE)),  # CSP not supported

@@ -133,7 +133,7 @@ def test_sdo_segments_toggle_and_size():
 
 def test_sdo_expedited_without_size():
     m = c.decode_sdo(F(0x605, "2240600001020304"))
-    assert m.expedited and m.size == 4 and m.data == bytes.fromhex("01020304")
+    assert m.expedited and m.size is None and m.data == bytes.fromhex("01020304")
     m = c.decode_sdo(F(0x605, "2040600000000000"))  # segmented, size not indicated
     assert not m.expedited and m.size is None
 
