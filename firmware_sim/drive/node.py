@@ -150,10 +150,13 @@ class DriveNode:
     # ------------------------------------------------------------------ entry points
     def boot(self, now_s: float) -> list[Frame]:
         """Initialisation done: send the boot-up message and enter pre-operational."""
+        self._boot()
+        return self._take()
+
+    def _boot(self) -> None:
         self._emit(codec.encode_heartbeat(self.node_id, NmtState.BOOTUP))
         self.nmt_state = NmtState.PRE_OPERATIONAL
         self._hb_next_s = None
-        return self._take()
 
     def handle(self, frame: Frame, now_s: float) -> list[Frame]:
         """React to one received frame (anything but SYNC, which goes to ``on_sync``)."""
@@ -274,11 +277,11 @@ class DriveNode:
         elif command is NmtCommand.RESET_NODE:
             self.store.restore()
             self._power_on()
-            self.boot(now_s)
+            self._boot()
         else:  # reset communication: only the communication area 0x1000..0x1FFF
             self.store.restore(lambda index: 0x1000 <= index <= 0x1FFF)
             self._reset_comm_state()
-            self.boot(now_s)
+            self._boot()
 
     def _leave_operational(self) -> None:
         # PDOs stop: a torque commanded by the last RPDO must not stay applied
