@@ -1,0 +1,141 @@
+"""The experiment through the CAN bus: the master as the controller's DriveLink.
+
+``bus_link_factory`` gives, per control law, a context manager that yields a ``BusLink``:
+
+- embedded (the demo): the emulated drives (``firmware_sim``) run in this process on their own
+  python-can bus object of the same channel (python-can's ``virtual`` interface by default), so the
+  two sides only meet on the bus. Each law gets a fresh plant at rest.
+- external (``hilbridge run``): the drives are already on the bus (``firmware-sim`` in another
+  process, or real drives). Before each law a broadcast NMT reset node restarts them; the
+  emulator also restarts its plant at rest on it (a real robot must be brought to the start pose).
+
+Every frame is recorded to ``<out>/<law>.log`` (candump format) by the master.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import itertools
+import os
+import sys
+import time
+from pathlib import Path
+
+import can
+import numpy as np
+
+from hilbridge.config import HilConfig
+from hilbridge.errors import BusTimeoutError
+from hilbridge.master import BringUpConfig, ClockMode, Master, MasterConfig
+from hilbridge.protocol import codec
+from hilbridge.protocol.constants import NmtCommand
+from hilbridge.signals import DriveCommands, DriveMeasurements
+
+_channel_counter = itertools.count()
+
+
+def drive_identity() -> tuple[int, int]:
+    """(vendor id, product code) of the hilbridge joint drive, from its EDS."""
+    from hilbridge.protocol.od import load_dictionary
+
+    d = load_dictionary(1).defaults()
+    return int(d[(0x1018, 1)]), int(d[(0x1018, 2)])
+
+
+def master_config(cfg: HilConfig) -> MasterConfig:
+    vendor, product = drive_identity()
+    b = cfg.bus
+    bring = BringUpConfig(node_ids=cfg.node_ids, vendor_id=vendor, product_code=product,
+                          torque_limit_nm=float(max(j.torque_limit_nm for j in cfg.robot.joints)),
+                          master_id=b.master_node_id, master_heartbeat_s=b.heartbeat_period_s,
+                          consumer_time_s=max(4 * b.heartbeat_period_s, 0.2))
+    mode = ClockMode.LOCKSTEP if b.clock == "lockstep" else ClockMode.REALTIME
+    return MasterConfig(bringup=bring, period_s=cfg.control.period_s, mode=mode,
+                        deadline_s=b.tpdo_deadline_s if mode == ClockMode.LOCKSTEP else None)
+
+
+class BusLink:
+    """The controller's DriveLink over CANopen: ``sample`` = SYNC + TPDOs, ``command`` = RPDOs."""
+
+    def __init__(self, master: Master, transport: str):
+        self.master = master
+        self.transport = transport
+
+    def sample(self) -> DriveMeasurements:
+        s = self.master.sync_and_collect()
+        if not s.complete:
+            c = self.master.cycle.counters
+            worst = [n for n, k in c.consecutive_misses.items() if k >= self.master.config.max_consecutive_misses]
+            if worst:
+                raise BusTimeoutError(f"nodes {worst}: TPDOs missing in "
+                                      f"{self.master.config.max_consecutive_misses} consecutive cycles")
+        return s.measurements  # stale joints are NaN: the controller stops naming the signal
+
+    def command(self, commands: DriveCommands) -> None:
+        self.master.send_commands(commands.motor_torque_nm)
+
+    def stats(self) -> dict:
+        n = self.master.network.counters
+        c = self.master.cycle.counters
+        return {"frames": int(n.sent + n.received), "deadline_misses": int(c.missing_tpdos + c.late_tpdos),
+                "late_syncs": int(c.late_syncs), "saturated_commands": int(c.saturated_commands)}
+
+
+def _write_per_joint_torque_limits(master: Master, cfg: HilConfig) -> None:
+    from hilbridge.master.bringup import torque_limit_permille
+    from hilbridge.protocol.constants import OD_RATED_TORQUE
+
+    for nid, joint in zip(cfg.node_ids, cfg.robot.joints):
+        sdo = master.sdos[nid]
+        permille = torque_limit_permille(joint.torque_limit_nm, sdo.read_uint(OD_RATED_TORQUE, 0))
+        if permille is not None:
+            sdo.write_uint(0x6072, 0, permille, 2)
+
+
+def bus_link_factory(cfg: HilConfig, *, interface: str, channel: str | None, out_dir: Path,
+                     embedded: bool, bitrate: int | None = None):
+    """(factory, transport name, summary extras) for ``run_experiment``."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    transport = interface
+
+    @contextlib.contextmanager
+    def factory(law: str, traj):
+        chan = channel or cfg.bus.channel
+        if embedded and interface == "virtual":
+            chan = f"{chan}-{os.getpid()}-{next(_channel_counter)}"  # runs never share a virtual bus
+        kwargs = {}
+        if interface not in ("virtual",):
+            kwargs["bitrate"] = bitrate or cfg.bus.bitrate_bit_per_s
+        master_bus = can.Bus(interface=interface, channel=chan, **kwargs)
+        stack = contextlib.ExitStack()
+        stack.callback(master_bus.shutdown)
+        try:
+            if embedded:
+                from firmware_sim.drive import DriveHost
+                from firmware_sim.physics import build_plant
+
+                drive_bus = can.Bus(interface=interface, channel=chan, **kwargs)
+                stack.callback(drive_bus.shutdown)
+                plant = build_plant(cfg)
+                plant.reset_at_rest(traj(0.0)[0])
+                host = DriveHost(drive_bus, plant, cfg.node_ids, cfg.control.period_s, clock=cfg.bus.clock)
+                stack.enter_context(host)
+            else:
+                # power-cycle the drives (the emulator restarts its plant at rest) and let them boot
+                master_bus.send(can.Message(arbitration_id=0, data=bytes([NmtCommand.RESET_NODE, 0]),
+                                            is_extended_id=False))
+                time.sleep(0.3)
+            master = Master(master_bus, master_config(cfg), log_path=out_dir / f"{law}.log")
+            stack.enter_context(master)
+            master.bring_up()
+            _write_per_joint_torque_limits(master, cfg)
+            yield BusLink(master, transport)
+        finally:
+            stack.close()
+            if embedded is False:
+                print(f"[hilbridge] {law}: drives left safe: {getattr(master, 'shutdown_report', '')}",
+                      file=sys.stderr)
+
+    extra = {"bus": {"interface": interface, "channel": channel or cfg.bus.channel, "clock": cfg.bus.clock,
+                     "embedded_drives": embedded}}
+    return factory, transport, extra
