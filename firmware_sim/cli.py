@@ -1,0 +1,125 @@
+"""``firmware-sim``: the emulated joint drives of a robot on any python-can bus, until stopped.
+
+Without ``--config`` it runs the default 2-DOF robot with the 5.1 kg load (configs/lwr2.yaml).
+The plant starts at rest at the experiment's start pose; a broadcast NMT "reset node" (what
+``hilbridge run`` sends before each run) restarts it there, as a power cycle of the robot would
+after it was moved back. Stop with Ctrl-C or SIGTERM: the drives stop, the bus is closed, the
+final counters are printed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+import time
+
+import can
+
+from hilbridge.errors import HilbridgeError
+
+
+def _make_host_class():
+    from firmware_sim.drive import DriveHost
+
+    class ResettingDriveHost(DriveHost):
+        """DriveHost whose plant restarts at rest on a broadcast NMT reset node."""
+
+        def __init__(self, *args, reset_plant, **kwargs):
+            super().__init__(*args, **kwargs)
+            self._reset_plant = reset_plant
+            self.plant_resets = 0
+
+        def _on_message(self, msg: can.Message) -> None:
+            if (msg.arbitration_id == 0 and not msg.is_extended_id and msg.dlc == 2
+                    and msg.data[0] == 0x81 and msg.data[1] == 0):
+                with self._plant_lock:
+                    self._reset_plant()
+                self.plant_resets += 1
+            super()._on_message(msg)
+
+    return ResettingDriveHost
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="firmware-sim", description=__doc__.split("\n\n")[0])
+    p.add_argument("--config", metavar="FILE", help="robot/experiment config (default configs/lwr2.yaml)")
+    p.add_argument("--interface", required=True, help="python-can interface: socketcan, virtual, ...")
+    p.add_argument("--channel", required=True, help="python-can channel: vcan0, can0, ...")
+    p.add_argument("--bitrate", type=int, help="bit rate for interfaces that set it (default: from the config)")
+    p.add_argument("--clock", choices=["lockstep", "realtime"], help="default: bus.clock of the config")
+    p.add_argument("--duration-s", type=float, default=0.0, help="stop after this many seconds (0: run until stopped)")
+    p.add_argument("--status-s", type=float, default=5.0, help="print counters every this many seconds (0: never)")
+    p.add_argument("--ready-file", help="write this file once the drives are on the bus (for scripts)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from firmware_sim.physics import build_plant
+    from hilbridge.config import load_config
+    from hilbridge.experiment.trajectory import make_trajectory
+    from hilbridge.model import build_robot
+
+    try:
+        cfg = load_config(args.config)
+        robot = build_robot(cfg)
+        start = make_trajectory(cfg.trajectory, robot, source=cfg.source_path)(0.0)[0]
+    except HilbridgeError as err:
+        print(f"firmware-sim: error: {err}", file=sys.stderr)
+        return 2
+    plant = build_plant(cfg, robot=robot)
+    plant.reset_at_rest(start)
+    kwargs = {}
+    if args.interface != "virtual":
+        kwargs["bitrate"] = args.bitrate or cfg.bus.bitrate_bit_per_s
+    try:
+        bus = can.Bus(interface=args.interface, channel=args.channel, **kwargs)
+    except (can.CanError, OSError, ValueError, ImportError) as err:
+        print(f"firmware-sim: cannot open {args.interface} bus {args.channel!r}: {err}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+
+    def on_signal(signum, _frame):
+        stop.set()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    host_cls = _make_host_class()
+    clock = args.clock or cfg.bus.clock
+    host = host_cls(bus, plant, cfg.node_ids, cfg.control.period_s, clock=clock,
+                    reset_plant=lambda: plant.reset_at_rest(start))
+    t0 = time.monotonic()
+    try:
+        with host:
+            print(f"firmware-sim: {len(cfg.node_ids)} drives (nodes {list(cfg.node_ids)}) of {cfg.robot.name} on "
+                  f"{args.interface}:{args.channel}, {clock} clock, period {cfg.control.period_s * 1e3:g} ms",
+                  file=sys.stderr, flush=True)
+            if args.ready_file:
+                with open(args.ready_file, "w") as f:
+                    f.write("ready\n")
+            last = t0
+            while not stop.wait(0.05):
+                now = time.monotonic()
+                if args.duration_s and now - t0 >= args.duration_s:
+                    break
+                if args.status_s and now - last >= args.status_s:
+                    last = now
+                    _status(host)
+    finally:
+        bus.shutdown()
+    _status(host, final=True)
+    return 0
+
+
+def _status(host, *, final: bool = False) -> None:
+    c = host.counters
+    tail = f", last error: {c.errors[-1]}" if c.errors else ""
+    print(f"firmware-sim: {'final ' if final else ''}syncs {c.syncs}, frames in {c.frames_in} out {c.frames_out}, "
+          f"malformed {c.malformed}, foreign {c.foreign}, plant resets {getattr(host, 'plant_resets', 0)}{tail}",
+          file=sys.stderr, flush=True)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
