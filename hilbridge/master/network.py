@@ -117,8 +117,9 @@ class Network:
 
     def _on_message(self, msg: can.Message) -> None:
         # Runs on the notifier thread: must never raise (the notifier would die silently).
-        if not msg.is_rx:
-            return  # our own frame echoed back (receive_own_messages); recorded on send already
+        # No is_rx filter: python-can's socketcan reports is_rx=False for frames of other sockets on
+        # some kernels (seen under User-Mode Linux 7.2). The master's bus must not receive its own
+        # frames (python-can's default, receive_own_messages=False); they are recorded on send.
         with self._lock:
             if self.recorder is not None:
                 self.recorder.write(msg)
