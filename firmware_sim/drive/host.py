@@ -216,9 +216,10 @@ class DriveHost:
         try:
             with self._plant_lock:
                 m = self.plant.sense()
+            q, theta, tau_j, dtau = (np.asarray(a, dtype=float).tolist() for a in (
+                m.link_position_rad, m.motor_position_rad, m.joint_torque_nm, m.joint_torque_rate_nm_per_s))
             for j in range(len(self.node_ids)):
-                samples[j] = JointSample(float(m.link_position_rad[j]), float(m.motor_position_rad[j]),
-                                         float(m.joint_torque_nm[j]), float(m.joint_torque_rate_nm_per_s[j]))
+                samples[j] = JointSample(q[j], theta[j], tau_j[j], dtau[j])
         except Exception as err:  # noqa: BLE001 - a broken plant is a drive hardware fault, not a crash
             self.counters.plant_errors += 1
             self._error(f"plant.sense() failed: {err!r}")

@@ -15,10 +15,11 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Mapping
+from math import isfinite
 from dataclasses import dataclass
 from pathlib import Path
 
-from hilbridge.errors import ProtocolError
+from hilbridge.errors import NonFiniteSignalError, ProtocolError
 from hilbridge.protocol import cia402, codec, pdo, scaling
 from hilbridge.protocol.constants import (
     OD_ABORT_CONNECTION, OD_CONSUMER_HEARTBEAT, OD_CONTROLWORD, OD_ERROR_HISTORY, OD_ERROR_REGISTER,
@@ -33,10 +34,23 @@ from . import pdo_rules
 from .objects import ObjectStore, Value, cached_dictionary
 from .sdo_server import SdoServer
 
+_SAMPLED = tuple(((sig.index, 0), sig.name, sig.resolution, sig.raw_min, sig.raw_max) for sig in (
+    scaling.LINK_POSITION, scaling.MOTOR_POSITION, scaling.JOINT_TORQUE, scaling.JOINT_TORQUE_RATE))
+_I32_MIN, _I32_MAX = -(1 << 31), (1 << 31) - 1
+
+
+def _counts(x: float) -> int:
+    return max(_I32_MIN, min(_I32_MAX, round(x / scaling.POSITION_RAD_PER_COUNT)))
+
+
 OD_ERROR_CODE = 0x603F
 OD_FAULT_INJECTION = 0x2011
 OD_POSITION_ACTUAL, OD_VELOCITY_ACTUAL, OD_ADDITIONAL_POSITION = 0x6064, 0x606C, 0x60E4
 S = Cia402State
+_CW, _QSO, _RATED, _TARGET = (OD_CONTROLWORD, 0), (OD_QUICK_STOP_OPTION, 0), (OD_RATED_TORQUE, 0), (OD_TARGET_TORQUE, 0)
+_MOTOR_CMD, _MAX_TQ, _TQ_ACT = (OD_MOTOR_TORQUE_CMD, 0), (OD_MAX_TORQUE, 0), (OD_TORQUE_ACTUAL, 0)
+_STATUSWORDS: dict[tuple[Cia402State, bool], int] = {}  # cia402.statusword is pure: memoised
+_SW, _POS_ACT, _ADD_POS, _VEL_ACT = (OD_STATUSWORD, 0), (OD_POSITION_ACTUAL, 0), (OD_ADDITIONAL_POSITION, 1), (OD_VELOCITY_ACTUAL, 0)
 
 
 @dataclass(frozen=True, slots=True)
@@ -112,6 +126,7 @@ class DriveNode:
         st.after_write[OD_FAULT_INJECTION] = lambda i, s, v: self._pending_fault(int(v))
         self.nmt_state = NmtState.BOOTUP
         self._out: list[Frame] = []
+        self._pdos: pdo_rules.CompiledPdos | None = None  # rebuilt when store.pdo_version moves
         self._power_on()
 
     # ------------------------------------------------------------------ state
@@ -222,10 +237,14 @@ class DriveNode:
         """Whether a frame with this COB-ID concerns this node (NMT, its SDO, heartbeats, its RPDOs)."""
         if cob_id == 0x000 or cob_id == 0x600 + self.node_id or (cob_id & 0x780 == 0x700 and cob_id != 0x700):
             return True
-        return any(
-            not (e := int(self.store.get(OD_RPDO_COMM + k, 1))) & PDO_COB_DISABLED and e & 0x7FF == cob_id
-            for k in range(pdo_rules.N_PDOS)
-        )
+        return cob_id in self._pdo_plan().rx_by_cob
+
+    def _pdo_plan(self) -> pdo_rules.CompiledPdos:
+        """The compiled PDO parameters, rebuilt after any write to 0x1400..0x1BFF."""
+        c = self._pdos
+        if c is None or c.version != self.store.pdo_version:
+            c = self._pdos = pdo_rules.compile_pdos(self.store)
+        return c
 
     # ------------------------------------------------------------------ frame dispatch
     def _handle(self, frame: Frame, now_s: float) -> None:
@@ -251,11 +270,9 @@ class DriveNode:
             self._heartbeat_in(frame, now_s)
             return
         if self.nmt_state is NmtState.OPERATIONAL:
-            for k in range(pdo_rules.N_PDOS):
-                entry = int(self.store.get(OD_RPDO_COMM + k, 1))
-                if not entry & PDO_COB_DISABLED and entry & 0x7FF == cob:
-                    self._rpdo_in(k, frame)
-                    return
+            r = self._pdo_plan().rx_by_cob.get(cob)
+            if r is not None:
+                self._rpdo_in(r, frame)
 
     def _heartbeat_in(self, frame: Frame, now_s: float) -> None:
         node, state = codec.decode_heartbeat(frame)
@@ -292,63 +309,70 @@ class DriveNode:
         self._update_torque()
 
     # ------------------------------------------------------------------ PDOs
-    def _rpdo_in(self, k: int, frame: Frame) -> None:
-        mapping = pdo_rules.mapping_of(self.store, OD_RPDO_MAP + k)
-        if len(frame.data) < mapping.byte_length:
+    def _rpdo_in(self, r: pdo_rules.RxPdo, frame: Frame) -> None:
+        if len(frame.data) < r.byte_length:
             self.counters.rpdo_length_errors += 1
             self._emcy(EmcyCode.PDO_LENGTH, ErrorRegister.COMMUNICATION)
             return
         self.counters.rpdos_received += 1
-        ttype = int(self.store.get(OD_RPDO_COMM + k, 2))
-        if ttype <= 240:
-            self._pending_rpdo[k] = frame.data  # latest before the SYNC wins
+        if r.transmission_type <= 240:
+            self._pending_rpdo[r.k] = frame.data  # latest before the SYNC wins
         else:
-            self._apply_rpdo(k, frame.data)
+            self._apply_rpdo(r.k, frame.data)
             self._rpdo_armed, self._rpdo_missed = True, 0
 
     def _apply_rpdo(self, k: int, data: bytes) -> None:
-        mapping = pdo_rules.mapping_of(self.store, OD_RPDO_MAP + k)
-        values = pdo.unpack(mapping, data)
+        r = self._pdo_plan().rx[k]
+        if r is not None and len(data) >= r.byte_length:
+            pairs = r.unpack(data)
+        else:  # disabled or remapped since it came in: the mapping in force now, as it is
+            mapping = pdo_rules.mapping_of(self.store, OD_RPDO_MAP + k)
+            pairs = [((e.index, e.sub), v) for e, v in zip(mapping.objects, pdo.unpack(mapping, data))]
         cw_written = False
-        for e, v in zip(mapping.objects, values):
-            self.store.set(e.index, e.sub, v)
-            if e.index == OD_CONTROLWORD:
+        st = self.store
+        for (index, sub), v in pairs:
+            st.set(index, sub, v)
+            if index == OD_CONTROLWORD:
                 cw_written = True
-            elif e.index in (OD_MOTOR_TORQUE_CMD, OD_TARGET_TORQUE):
-                self._torque_source = e.index
+            elif index == OD_MOTOR_TORQUE_CMD or index == OD_TARGET_TORQUE:
+                self._torque_source = index
         if cw_written:
             self._controlword_written()
 
     def _send_tpdos(self) -> None:
-        self.store.set(OD_STATUSWORD, 0, self._statusword())
-        for k in range(pdo_rules.N_PDOS):
-            entry = int(self.store.get(OD_TPDO_COMM + k, 1))
-            if entry & PDO_COB_DISABLED:
+        values = self.store.values
+        values[_SW] = self._statusword()
+        counts = self._tpdo_sync_count
+        for t in self._pdo_plan().tx:
+            k = t.k
+            counts[k] += 1
+            if counts[k] < t.every:
                 continue
-            every = int(self.store.get(OD_TPDO_COMM + k, 2))
-            self._tpdo_sync_count[k] += 1
-            if self._tpdo_sync_count[k] < every:
-                continue
-            self._tpdo_sync_count[k] = 0
-            mapping = pdo_rules.mapping_of(self.store, OD_TPDO_MAP + k)
-            values = [int(self.store.get(e.index, e.sub)) for e in mapping.objects]
-            self._emit(Frame(entry & 0x7FF, pdo.pack(mapping, values)))
+            counts[k] = 0
+            self._out.append(Frame(t.cob_id, t.pack(values)))
             self.counters.tpdos_sent += 1
 
     def _store_sample(self, s: JointSample) -> None:
-        st = self.store
-        for sig, value in ((scaling.LINK_POSITION, s.link_position_rad), (scaling.MOTOR_POSITION, s.motor_position_rad),
-                           (scaling.JOINT_TORQUE, s.joint_torque_nm), (scaling.JOINT_TORQUE_RATE, s.joint_torque_rate_nm_per_s)):
-            raw = sig.encode(value)
-            self.counters.saturated += raw.saturated
-            st.set(sig.index, 0, raw.raw)
-        clip = lambda x: max(-(1 << 31), min((1 << 31) - 1, round(x / scaling.POSITION_RAD_PER_COUNT)))  # noqa: E731
-        link = clip(s.link_position_rad)
-        st.set(OD_POSITION_ACTUAL, 0, link)
-        st.set(OD_ADDITIONAL_POSITION, 1, clip(s.motor_position_rad))
+        values = self.store.values
+        for (key, name, resolution, lo, hi), value in zip(_SAMPLED, (
+                s.link_position_rad, s.motor_position_rad, s.joint_torque_nm, s.joint_torque_rate_nm_per_s)):
+            # scaling.to_raw, inlined: round to nearest, saturate with a count, NaN/inf raise
+            if not isfinite(value):
+                raise NonFiniteSignalError(name, value)
+            r = round(value / resolution)
+            if r > hi:
+                r = hi
+                self.counters.saturated += 1
+            elif r < lo:
+                r = lo
+                self.counters.saturated += 1
+            values[key] = r
+        link = _counts(s.link_position_rad)
+        values[_POS_ACT] = link
+        values[_ADD_POS] = _counts(s.motor_position_rad)
         if self._last_link_counts is not None and self.period_s > 0:
             v = round((link - self._last_link_counts) / self.period_s)
-            st.set(OD_VELOCITY_ACTUAL, 0, max(-(1 << 31), min((1 << 31) - 1, v)))
+            values[_VEL_ACT] = max(_I32_MIN, min(_I32_MAX, v))
         self._last_link_counts = link
 
     # ------------------------------------------------------------------ CiA 402
@@ -367,8 +391,9 @@ class DriveNode:
     def _step402(self, *, sync: bool = False) -> None:
         """Evaluate the state machine; automatic transitions 1 and 14 follow at once, and the
         quick stop (0x605A 1..4) ends at the next SYNC, after one period of zero torque."""
-        cw = int(self.store.get(OD_CONTROLWORD))
-        qso = int(self.store.get(OD_QUICK_STOP_OPTION))
+        values = self.store.values
+        cw = int(values[_CW])
+        qso = int(values[_QSO])
         for _ in range(4):
             old = self.state
             new, num = cia402.step(old, cw, fault=self._fault_code is not None and old not in (S.FAULT, S.FAULT_REACTION_ACTIVE),
@@ -388,27 +413,31 @@ class DriveNode:
                 self._qs_fresh = True  # the stop takes a period of its own
             if num not in (1, 13, 14) and not (num == 12 and sync):
                 break
-        self.store.set(OD_STATUSWORD, 0, self._statusword())
+        values[_SW] = self._statusword()
 
     def _statusword(self) -> int:
-        return cia402.statusword(self.state, internal_limit=self.internal_limit)
+        key = (self.state, self.internal_limit)
+        sw = _STATUSWORDS.get(key)
+        if sw is None:
+            sw = _STATUSWORDS[key] = cia402.statusword(self.state, internal_limit=self.internal_limit)
+        return sw
 
     def _update_torque(self) -> None:
-        st = self.store
-        rated_mnm = int(st.get(OD_RATED_TORQUE))
+        values = self.store.values
+        rated_mnm = int(values[_RATED])
         if self._torque_source == OD_TARGET_TORQUE:
-            target = scaling.permille_to_nm(int(st.get(OD_TARGET_TORQUE)), rated_mnm)
+            target = scaling.permille_to_nm(int(values[_TARGET]), rated_mnm)
         else:
-            target = scaling.MOTOR_TORQUE.decode(int(st.get(OD_MOTOR_TORQUE_CMD)))
-        limit = scaling.permille_to_nm(int(st.get(OD_MAX_TORQUE)), rated_mnm)
-        if not cia402.torque_allowed(self.state):
+            target = scaling.MOTOR_TORQUE.decode(int(values[_MOTOR_CMD]))
+        limit = scaling.permille_to_nm(int(values[_MAX_TQ]), rated_mnm)
+        if self.state is not S.OPERATION_ENABLED:  # cia402.torque_allowed
             target = 0.0
         clamped = max(-limit, min(limit, target))
         self.internal_limit = clamped != target
         self.counters.torque_clamped += self.internal_limit
         self.applied_torque_nm = clamped
-        st.set(OD_TORQUE_ACTUAL, 0, scaling.nm_to_permille(clamped, rated_mnm).raw)
-        st.set(OD_STATUSWORD, 0, self._statusword())
+        values[_TQ_ACT] = scaling.nm_to_permille(clamped, rated_mnm).raw
+        values[_SW] = self._statusword()
 
     # ------------------------------------------------------------------ faults and EMCY
     def _pending_fault(self, code: int) -> None:

@@ -31,7 +31,11 @@ class ObjectStore:
     """Current values of every sub-object, initialised from defaults (EDS plus overrides).
 
     ``read``/``write`` are the SDO-facing accessors (checked, bytes); ``get``/``set`` are the
-    drive's own (unchecked, values).
+    drive's own (unchecked, values). ``values`` is the dictionary behind ``get``/``set`` (the
+    node's hot path reads and writes cyclic objects through it, never PDO parameters).
+
+    ``pdo_version`` changes on every write (SDO, ``set`` or ``restore``) that may touch the PDO
+    parameters 0x1400..0x1BFF: whoever caches a compiled PDO layout rebuilds it when it differs.
     """
 
     def __init__(self, node_id: int, dictionary: DeviceDictionary, overrides: Mapping[tuple[int, int], Value] | None = None):
@@ -45,6 +49,8 @@ class ObjectStore:
                 raise KeyError(f"override for missing object 0x{key[0]:04X}:{key[1]:02X}")
             self._defaults[key] = value
         self._values: dict[tuple[int, int], Value] = dict(self._defaults)
+        self.values = self._values
+        self.pdo_version = 0
         self.validators: dict[int, Hook] = {}  # by index, run before the value is stored
         self.after_write: dict[int, Hook] = {}  # by index, run after the value is stored
 
@@ -56,12 +62,15 @@ class ObjectStore:
         if (index, sub) not in self._values:
             raise KeyError(f"0x{index:04X}:{sub:02X}")
         self._values[(index, sub)] = value
+        if 0x1400 <= index < 0x1C00:
+            self.pdo_version += 1
 
     def restore(self, predicate: Callable[[int], bool] = lambda index: True) -> None:
         """Reset the values of the indices selected by ``predicate`` to their defaults."""
         for key, value in self._defaults.items():
             if predicate(key[0]):
                 self._values[key] = value
+        self.pdo_version += 1
 
     # --- SDO access
     def info(self, index: int, sub: int) -> ObjectInfo:
@@ -105,6 +114,8 @@ class ObjectStore:
         if hook is not None:
             hook(index, sub, value)
         self._values[(index, sub)] = value
+        if 0x1400 <= index < 0x1C00:
+            self.pdo_version += 1
         after = self.after_write.get(index)
         if after is not None:
             after(index, sub, value)

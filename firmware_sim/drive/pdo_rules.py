@@ -8,6 +8,9 @@ do in one write); a COB-ID that keeps the PDO enabled must not change its identi
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
+from hilbridge.errors import ProtocolError
 from hilbridge.protocol.constants import (
     DUMMY_BITS,
     OD_RPDO_COMM,
@@ -48,6 +51,102 @@ def mapping_of(store: ObjectStore, map_index: int) -> PdoMapping:
             e = MapEntry(e.index, e.sub, e.bit_length, bool(o and o.signed))
         entries.append(e)
     return PdoMapping(tuple(entries))
+
+
+@dataclass(frozen=True, slots=True)
+class RxPdo:
+    """An enabled RPDO, compiled: ``fields`` are (key, shift, mask, sign bit or 0) per mapped object."""
+
+    k: int
+    cob_id: int
+    transmission_type: int
+    mapping: PdoMapping
+    byte_length: int
+    fields: tuple[tuple[tuple[int, int], int, int, int], ...]
+
+    def unpack(self, data: bytes) -> list[tuple[tuple[int, int], int]]:
+        """(key, raw value) per mapped object; as ``pdo.unpack`` (data already long enough)."""
+        acc = int.from_bytes(data, "little")
+        out = []
+        for key, shift, mask, sign in self.fields:
+            v = (acc >> shift) & mask
+            if sign and v & sign:
+                v -= sign << 1
+            out.append((key, v))
+        return out
+
+
+@dataclass(frozen=True, slots=True)
+class TxPdo:
+    """An enabled TPDO, compiled: ``fields`` are (key, shift, mask, low, high) per mapped object."""
+
+    k: int
+    cob_id: int
+    every: int
+    mapping: PdoMapping
+    byte_length: int
+    fields: tuple[tuple[tuple[int, int], int, int, int, int], ...]
+
+    def pack(self, values: dict) -> bytes:
+        """The payload from the current object values; as ``pdo.pack`` (range-checked)."""
+        acc = 0
+        for key, shift, mask, lo, hi in self.fields:
+            v = values[key]
+            if not lo <= v <= hi:
+                raise ProtocolError(f"value {v} does not fit 0x{key[0]:04X}:{key[1]:02X} ({mask.bit_length()} bits)")
+            acc |= (v & mask) << shift
+        return acc.to_bytes(self.byte_length, "little")
+
+
+@dataclass(frozen=True, slots=True)
+class CompiledPdos:
+    """The PDOs in force on a node, valid while ``store.pdo_version == version``.
+
+    ``rx_by_cob`` maps a COB-ID to the first enabled RPDO (lowest k) listening to it, ``rx`` is
+    every RPDO by number (None if disabled), ``tx`` the enabled TPDOs in order.
+    """
+
+    version: int
+    rx: tuple[RxPdo | None, ...]
+    rx_by_cob: dict[int, RxPdo]
+    tx: tuple[TxPdo, ...]
+
+
+def _fields(mapping: PdoMapping) -> list[tuple[tuple[int, int], int, int, int, int]]:
+    out, shift = [], 0
+    for e in mapping.entries:
+        if not e.is_dummy:
+            mask = (1 << e.bit_length) - 1
+            lo, hi = (-(1 << (e.bit_length - 1)), (1 << (e.bit_length - 1)) - 1) if e.signed else (0, mask)
+            out.append(((e.index, e.sub), shift, mask, lo, hi))
+        shift += e.bit_length
+    return out
+
+
+def compile_pdos(store: ObjectStore) -> CompiledPdos:
+    """Compile the PDO parameters of ``store`` as they are now (see :class:`CompiledPdos`)."""
+    version = store.pdo_version
+    rx: list[RxPdo | None] = []
+    by_cob: dict[int, RxPdo] = {}
+    for k in range(N_PDOS):
+        entry = int(store.get(OD_RPDO_COMM + k, 1))
+        if entry & PDO_COB_DISABLED:
+            rx.append(None)
+            continue
+        m = mapping_of(store, OD_RPDO_MAP + k)
+        fields = tuple((key, shift, mask, (1 << (mask.bit_length() - 1)) if lo < 0 else 0)
+                       for key, shift, mask, lo, _ in _fields(m))
+        r = RxPdo(k, entry & 0x7FF, int(store.get(OD_RPDO_COMM + k, 2)), m, m.byte_length, fields)
+        rx.append(r)
+        by_cob.setdefault(r.cob_id, r)
+    tx = []
+    for k in range(N_PDOS):
+        entry = int(store.get(OD_TPDO_COMM + k, 1))
+        if entry & PDO_COB_DISABLED:
+            continue
+        m = mapping_of(store, OD_TPDO_MAP + k)
+        tx.append(TxPdo(k, entry & 0x7FF, int(store.get(OD_TPDO_COMM + k, 2)), m, m.byte_length, tuple(_fields(m))))
+    return CompiledPdos(version, tuple(rx), by_cob, tuple(tx))
 
 
 def install(store: ObjectStore) -> None:

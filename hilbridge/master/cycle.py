@@ -210,7 +210,7 @@ class CyclicExchange:
         """Send the RPDOs: motor torque per joint (N m, link side) and controlwords (default: enable operation)."""
         n = self.layout.n_joints
         cws = [int(Command.ENABLE_OPERATION)] * n if controlwords is None else [int(c) for c in controlwords]
-        encoded = encode_rpdos(self.layout, list(np.asarray(tau_m_nm, dtype=float).reshape(-1)), cws)
+        encoded = encode_rpdos(self.layout, np.asarray(tau_m_nm, dtype=float).reshape(-1).tolist(), cws)
         self.counters.saturated_commands += int(encoded.saturated.sum())
         for cob, data in encoded.frames.items():
             self.network.send(Frame(cob, data))

@@ -12,8 +12,9 @@ built by OR-ing each node's packed half: the dummies of one node are the zero bi
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -47,10 +48,63 @@ class CycleLayout:
     nodes: Mapping[int, NodePdos]
     tpdo_cobs: Mapping[int, tuple[int, pdo.PdoMapping]]
     rpdo_cobs: Mapping[int, tuple[tuple[int, pdo.PdoMapping], ...]]
+    _plan: dict = field(init=False, repr=False, compare=False)  # per-layout codec plans, built once
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_plan", {})
 
     @property
     def n_joints(self) -> int:
         return len(self.node_ids)
+
+
+def _fields(mapping: pdo.PdoMapping) -> list[tuple[pdo.MapEntry, int, int, int, int]]:
+    """(entry, shift, mask, low, high) of each non-dummy entry: the bit positions of pdo.pack/unpack."""
+    out, shift = [], 0
+    for e in mapping.entries:
+        if not e.is_dummy:
+            mask = (1 << e.bit_length) - 1
+            lo, hi = (-(1 << (e.bit_length - 1)), (1 << (e.bit_length - 1)) - 1) if e.signed else (0, mask)
+            out.append((e, shift, mask, lo, hi))
+        shift += e.bit_length
+    return out
+
+
+def _tpdo_plan(layout: CycleLayout) -> tuple:
+    """Per TPDO COB-ID: (cob, joint, byte length, ((row or -1 for statusword, shift, mask, sign, signal), ...))."""
+    plan = layout._plan.get("tpdo")
+    if plan is None:
+        items = []
+        for cob, (j, mapping) in layout.tpdo_cobs.items():
+            fields = []
+            for e, shift, mask, lo, _ in _fields(mapping):
+                k = _BY_INDEX.get(e.index)
+                sign = (mask + 1) >> 1 if lo < 0 else 0
+                if k is not None:
+                    fields.append((k, shift, mask, sign, MEASURED[k]))
+                elif e.index == OD_STATUSWORD:
+                    fields.append((-1, shift, mask, sign, None))
+            items.append((cob, j, mapping.byte_length, tuple(fields)))
+        plan = layout._plan["tpdo"] = tuple(items)
+    return plan
+
+
+def _rpdo_plan(layout: CycleLayout) -> tuple:
+    """Per RPDO COB-ID: (cob, byte length, ((joint, is torque, shift, mask, low, high), ...), error or None)."""
+    plan = layout._plan.get("rpdo")
+    if plan is None:
+        items = []
+        for cob, parts in layout.rpdo_cobs.items():
+            fields, length, error = [], 0, None
+            for j, mapping in parts:
+                for e, shift, mask, lo, hi in _fields(mapping):
+                    if e.index not in (OD_MOTOR_TORQUE_CMD, OD_CONTROLWORD):
+                        error = error or f"RPDO 0x{cob:03X} maps 0x{e.index:04X}, the master fills only torque and controlword"
+                    fields.append((j, e.index == OD_MOTOR_TORQUE_CMD, shift, mask, lo, hi, e))
+                length = max(length, mapping.byte_length)
+            items.append((cob, length, tuple(fields), error))
+        plan = layout._plan["rpdo"] = tuple(items)
+    return plan
 
 
 def make_layout(node_ids: Sequence[int], nodes: Mapping[int, NodePdos] | None = None) -> CycleLayout:
@@ -96,23 +150,31 @@ def decode_tpdos(layout: CycleLayout, frames: Mapping[int, bytes]) -> DecodedCyc
     ``fresh[j] = False``; a missing statusword is :data:`STATUSWORD_MISSING`.
     """
     n = layout.n_joints
-    values = np.full((len(MEASURED), n), np.nan)
-    status = np.full(n, STATUSWORD_MISSING, dtype=np.int64)
-    fresh = np.ones(n, dtype=bool)
-    for cob, (j, mapping) in layout.tpdo_cobs.items():
+    nan = math.nan
+    values = [[nan] * n for _ in MEASURED]
+    status = [STATUSWORD_MISSING] * n
+    fresh = [True] * n
+    for cob, j, length, fields in _tpdo_plan(layout):
         data = frames.get(cob)
         if data is None:
             fresh[j] = False
             continue
-        raw = pdo.unpack(mapping, data)
-        for entry, r in zip(mapping.objects, raw):
-            k = _BY_INDEX.get(entry.index)
-            if k is not None:
-                values[k, j] = MEASURED[k].decode(r)
-            elif entry.index == OD_STATUSWORD:
+        if len(data) < length:
+            raise ProtocolError(f"PDO has {len(data)} bytes, mapping needs {length}")
+        acc = int.from_bytes(data, "little")
+        for k, shift, mask, sign, signal in fields:  # pdo.unpack + Signal.decode, precomputed
+            r = (acc >> shift) & mask
+            if sign and r & sign:
+                r -= sign << 1
+            if k < 0:
                 status[j] = r
-    meas = DriveMeasurements(values[0], values[1], values[2], values[3], status)
-    return DecodedCycle(meas, fresh)
+            else:
+                if not signal.raw_min <= r <= signal.raw_max:
+                    signal.decode(r)  # raises the ProtocolError
+                values[k][j] = r * signal.resolution
+    vals = np.array(values, dtype=float)
+    meas = DriveMeasurements(vals[0], vals[1], vals[2], vals[3], np.array(status, dtype=np.int64))
+    return DecodedCycle(meas, np.array(fresh, dtype=bool))
 
 
 @dataclass(frozen=True, slots=True)
@@ -130,19 +192,15 @@ def encode_rpdos(layout: CycleLayout, tau_m_nm: Sequence[float], controlwords: S
         raise ProtocolError(f"{n} joints, got {len(tau_m_nm)} torques and {len(controlwords)} controlwords")
     scaled = [scaling.MOTOR_TORQUE.encode(float(t)) for t in tau_m_nm]
     out: dict[int, bytes] = {}
-    for cob, parts in layout.rpdo_cobs.items():
-        acc, length = 0, 0
-        for j, mapping in parts:
-            vals = []
-            for e in mapping.objects:
-                if e.index == OD_MOTOR_TORQUE_CMD:
-                    vals.append(scaled[j].raw)
-                elif e.index == OD_CONTROLWORD:
-                    vals.append(int(controlwords[j]))
-                else:
-                    raise ProtocolError(f"RPDO 0x{cob:03X} maps 0x{e.index:04X}, the master fills only torque and controlword")
-            acc |= int.from_bytes(pdo.pack(mapping, vals), "little")
-            length = max(length, mapping.byte_length)
+    for cob, length, fields, error in _rpdo_plan(layout):
+        if error is not None:
+            raise ProtocolError(error)
+        acc = 0
+        for j, is_torque, shift, mask, lo, hi, e in fields:  # pdo.pack, precomputed
+            v = scaled[j].raw if is_torque else int(controlwords[j])
+            if not lo <= v <= hi:
+                raise ProtocolError(f"value {v} does not fit 0x{e.index:04X}:{e.sub:02X} ({e.bit_length} bits)")
+            acc |= (v & mask) << shift
         out[cob] = acc.to_bytes(length, "little")
     return EncodedCommands(out, np.array([s.saturated for s in scaled], dtype=bool))
 

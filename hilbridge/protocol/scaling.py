@@ -19,7 +19,7 @@ Rounding is to nearest; a value beyond the range saturates to the end of the ran
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from hilbridge.errors import NonFiniteSignalError, ProtocolError
 from hilbridge.protocol.constants import (
@@ -58,14 +58,13 @@ class Signal:
     bits: int
     signed: bool = True
     unit: str = ""
+    raw_min: int = field(init=False, repr=False, compare=False)  # derived from bits and signed
+    raw_max: int = field(init=False, repr=False, compare=False)
 
-    @property
-    def raw_min(self) -> int:
-        return -(1 << (self.bits - 1)) if self.signed else 0
-
-    @property
-    def raw_max(self) -> int:
-        return (1 << (self.bits - 1)) - 1 if self.signed else (1 << self.bits) - 1
+    def __post_init__(self) -> None:
+        # precomputed: to_raw/from_raw run for every signal of every cycle
+        object.__setattr__(self, "raw_min", -(1 << (self.bits - 1)) if self.signed else 0)
+        object.__setattr__(self, "raw_max", (1 << (self.bits - 1)) - 1 if self.signed else (1 << self.bits) - 1)
 
     def encode(self, value: float) -> Scaled:
         """Raw count for an SI value, saturated to the raw range; NaN/inf raise NonFiniteSignalError."""
