@@ -51,7 +51,8 @@ def master_config(cfg: HilConfig) -> MasterConfig:
                           consumer_time_s=max(4 * b.heartbeat_period_s, 0.2))
     mode = ClockMode.LOCKSTEP if b.clock == "lockstep" else ClockMode.REALTIME
     return MasterConfig(bringup=bring, period_s=cfg.control.period_s, mode=mode,
-                        deadline_s=b.tpdo_deadline_s if mode == ClockMode.LOCKSTEP else None)
+                        deadline_s=b.tpdo_deadline_s if mode == ClockMode.LOCKSTEP else None,
+                        max_consecutive_misses=b.max_consecutive_misses)
 
 
 class BusLink:
@@ -60,16 +61,18 @@ class BusLink:
     def __init__(self, master: Master, transport: str):
         self.master = master
         self.transport = transport
+        self.stale = False
 
     def sample(self) -> DriveMeasurements:
         s = self.master.sync_and_collect()
+        self.stale = not s.complete
         if not s.complete:
             c = self.master.cycle.counters
             worst = [n for n, k in c.consecutive_misses.items() if k >= self.master.config.max_consecutive_misses]
             if worst:
                 raise BusTimeoutError(f"nodes {worst}: TPDOs missing in "
                                       f"{self.master.config.max_consecutive_misses} consecutive cycles")
-        return s.measurements  # stale joints are NaN: the controller stops naming the signal
+        return s.measurements  # stale joints are NaN; the runner skips the sample (never reused)
 
     def command(self, commands: DriveCommands) -> None:
         self.master.send_commands(commands.motor_torque_nm)
@@ -78,7 +81,8 @@ class BusLink:
         n = self.master.network.counters
         c = self.master.cycle.counters
         return {"frames": int(n.sent + n.received), "deadline_misses": int(c.missing_tpdos + c.late_tpdos),
-                "late_syncs": int(c.late_syncs), "saturated_commands": int(c.saturated_commands)}
+                "late_syncs": int(c.late_syncs), "saturated_commands": int(c.saturated_commands),
+                "foreign_frames": int(n.foreign), "unrouted_frames": int(n.unrouted)}
 
 
 def _write_per_joint_torque_limits(master: Master, cfg: HilConfig) -> None:

@@ -17,11 +17,32 @@ def _add_config(p: argparse.ArgumentParser) -> None:
 
 def _load(args, *, periods: int | None = None):
     from hilbridge.config import load_config
+    from hilbridge.errors import ConfigError
 
     cfg = load_config(args.config)
     if periods:
+        if periods < 1:
+            raise ConfigError(f"--periods must be >= 1, got {periods}")
         cfg = dataclasses.replace(cfg, experiment=dataclasses.replace(cfg.experiment, periods=periods))
+    tp = getattr(args, "trajectory_period_s", None)
+    if tp is not None:
+        if not tp > 0:
+            raise ConfigError(f"--trajectory-period-s must be > 0, got {tp}")
+        cfg = dataclasses.replace(cfg, trajectory=dataclasses.replace(cfg.trajectory, period_s=tp))
     return cfg
+
+
+def _laws(args) -> tuple[str, ...] | None:
+    if not args.laws:
+        return None
+    laws = tuple(x.strip() for x in args.laws.split(","))
+    from hilbridge.control import LAWS
+    from hilbridge.errors import ConfigError
+
+    bad = [x for x in laws if x not in LAWS]
+    if bad:
+        raise ConfigError(f"--laws: unknown law(s) {bad}; choose from {list(LAWS)}")
+    return laws
 
 
 def cmd_demo(args) -> int:
@@ -39,7 +60,7 @@ def cmd_demo(args) -> int:
                                                      out_dir=Path(args.out), embedded=True)
     print(f"[hilbridge] running the paper's experiment ({transport}), outputs in {args.out}", file=sys.stderr)
     summary = run_experiment(cfg, args.out, link_factory=factory, transport=transport,
-                             progress=stderr_progress, extra=extra)
+                             progress=stderr_progress, extra=extra, laws=_laws(args))
     print(claims_table(summary))
     print(f"\nwrote {args.out}/summary.json, report.md and figures")
     ok = all(c["passed"] for c in summary["claims"])
@@ -57,8 +78,9 @@ def cmd_run(args) -> int:
     factory, transport, extra = bus_link_factory(cfg, interface=args.interface, channel=args.channel,
                                                  out_dir=Path(args.out), embedded=False)
     summary = run_experiment(cfg, args.out, link_factory=factory, transport=transport,
-                             progress=stderr_progress, extra=extra)
+                             progress=stderr_progress, extra=extra, laws=_laws(args))
     print(claims_table(summary))
+    print(f"\nwrote {args.out}/summary.json, report.md, figures and one candump log per law")
     ok = all(c["passed"] for c in summary["claims"])
     return 0 if ok or not args.check else 1
 
@@ -85,6 +107,12 @@ def cmd_ka_scan(args) -> int:
     return 0
 
 
+def cmd_bench(args) -> int:
+    from hilbridge.bench import main as bench_main
+
+    return bench_main(list(args.rest))
+
+
 def cmd_busload(args) -> int:
     from hilbridge.protocol import busload
 
@@ -99,8 +127,9 @@ def cmd_busload(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="hilbridge", description=__doc__.split("\n")[0] + " Hardware-in-the-loop "
-                                "bridge over CAN (CANopen CiA 301/402) for flexible-joint robots.")
+    p = argparse.ArgumentParser(prog="hilbridge", description="Hardware-in-the-loop bridge over CAN (CANopen "
+                                "CiA 301/402) for flexible-joint robots: the paper's controllers against "
+                                "emulated or real joint drives. 'hilbridge COMMAND --help' for each command.")
     sub = p.add_subparsers(dest="command", required=True)
 
     d = sub.add_parser("demo", help="run the paper's experiment (baseline, non-adaptive, adaptive) and write "
@@ -113,6 +142,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "in-process virtual bus (default)")
     d.add_argument("--channel", default="hilbridge-demo", help="virtual bus channel name")
     d.add_argument("--check", action="store_true", help="exit 1 when a claim of the paper does not hold")
+    d.add_argument("--laws", help="comma-separated subset of baseline,nonadaptive,adaptive (default: the config's)")
+    d.add_argument("--trajectory-period-s", type=float, help="override trajectory.period_s (shortened runs)")
     d.set_defaults(func=cmd_demo)
 
     r = sub.add_parser("run", help="run the experiment against drives already on a bus")
@@ -122,6 +153,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", default="out/run", help="output folder (default out/run)")
     r.add_argument("--periods", type=int, help="trajectory periods per run (default: from the config)")
     r.add_argument("--check", action="store_true", help="exit 1 when a claim of the paper does not hold")
+    r.add_argument("--laws", help="comma-separated subset of baseline,nonadaptive,adaptive (default: the config's)")
+    r.add_argument("--trajectory-period-s", type=float, help="override trajectory.period_s (shortened runs)")
     r.set_defaults(func=cmd_run)
 
     k = sub.add_parser("ka-scan", help="measure the adaptation for several scales of the published K_a")
@@ -130,6 +163,11 @@ def build_parser() -> argparse.ArgumentParser:
     k.add_argument("--periods", type=int, default=4)
     k.add_argument("--out", default="out/ka-scan")
     k.set_defaults(func=cmd_ka_scan)
+
+    bn = sub.add_parser("bench", help="cycle cost: controller + plant coupled directly vs through the CAN bus "
+                        "(ratios measured in one run)", add_help=False)
+    bn.add_argument("rest", nargs=argparse.REMAINDER, help="options of the benchmark (--help for them)")
+    bn.set_defaults(func=cmd_bench)
 
     b = sub.add_parser("busload", help="worst-case bus load of the PDO layout; refuses a layout that cannot fit",
                        add_help=False)
@@ -141,7 +179,19 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv and argv[0] in ("bench", "busload"):
+        # these pass their options through to their own parsers (so their --help is theirs)
+        rest = argv[1:]
+        config = None
+        if argv[0] == "busload" and "--config" in rest:
+            i = rest.index("--config")
+            if i + 1 >= len(rest):
+                parser.error("busload: --config needs a FILE")
+            config, rest = rest[i + 1], rest[:i] + rest[i + 2:]
+        args = argparse.Namespace(func=cmd_bench if argv[0] == "bench" else cmd_busload, rest=rest, config=config)
+    else:
+        args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
     except HilbridgeError as err:

@@ -216,7 +216,13 @@ class BusConfig:
     """One CANopen node id per joint; empty = 1..n."""
     clock: Literal["lockstep", "realtime"] = "lockstep"
     master_node_id: int = 127
-    tpdo_deadline_s: float = 0.05
+    tpdo_deadline_s: float = 0.5
+    """Lockstep: how long after SYNC the master waits for the TPDOs before counting them missing.
+    Generous on purpose: in lockstep nothing is late by design, a miss means a lost frame or a
+    stalled peer (a loaded CI machine under User-Mode Linux can pause a process for tens of ms)."""
+    max_consecutive_misses: int = 3
+    """A joint whose TPDOs miss this many cycles in a row stops the run (a single miss holds the
+    previous command for one cycle, is counted, and the controller skips that sample)."""
     heartbeat_period_s: float = 0.1
 
     def _validate(self) -> None:

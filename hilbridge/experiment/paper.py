@@ -52,6 +52,7 @@ def run_summary(result: RunResult) -> dict:
         "torque_clamped_cycles": result.torque_clamped,
         "desired_clamped_cycles": result.desired_clamped,
         "adapting_cycles": result.adapting_cycles,
+        "stale_cycles": result.stale_cycles,
         "wall_time_s": round(result.wall_time_s, 3),
         **{k: v for k, v in result.link_stats.items()},
     }

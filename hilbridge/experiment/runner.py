@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable, Protocol
 
 import numpy as np
@@ -77,6 +77,7 @@ class RunResult:
     torque_clamped: int = 0
     desired_clamped: int = 0
     adapting_cycles: int = 0
+    stale_cycles: int = 0
     wall_time_s: float = 0.0
     link_stats: dict = field(default_factory=dict)
 
@@ -93,7 +94,7 @@ class RunResult:
         out = []
         for start in range(0, self.cycles - c + 1, c):
             seg = self.s[start:start + c]
-            out.append(np.sqrt(np.mean(seg * seg, axis=0)).tolist())
+            out.append(np.sqrt(np.nanmean(seg * seg, axis=0)).tolist())  # stale cycles are NaN
         return out
 
     def p_hat_per_period(self) -> list[list[float]]:
@@ -125,13 +126,26 @@ def run_law(cfg: HilConfig, robot: RobotModel, law: str, link: DriveLink, traj: 
                     q=np.empty((N, n)), s=np.empty((N, n)), tau=np.empty((N, n)), tau_m=np.empty((N, n)),
                     p_hat=np.empty((N, m)))
     t0 = time.perf_counter()
-    clamped = dclamped = adapting = 0
+    clamped = dclamped = adapting = stale = 0
+    last_cmd = DriveCommands(np.zeros(n))
     k = -1
     try:
         for k in range(N):
             meas = link.sample()
+            if getattr(link, "stale", False):
+                # A sample with missing TPDOs is never fed to the controller nor reused: the
+                # previous command is held for this cycle, the miss is counted, and the velocity
+                # estimator restarts (its difference would span two periods).
+                link.command(last_cmd)
+                state = replace(state, q_fine_prev=None, cycle=state.cycle + 1)
+                stale += 1
+                for arr in (rec.q, rec.s, rec.tau, rec.tau_m):
+                    arr[k] = np.nan
+                rec.p_hat[k] = state.p_hat
+                continue
             cmd, state, info = step(params, state, meas, Desired(q_d[k], v_d[k], a_d[k]))
             link.command(cmd)
+            last_cmd = cmd
             rec.q[k] = meas.link_position_rad
             rec.s[k] = info.s
             rec.tau[k] = meas.joint_torque_nm
@@ -147,6 +161,7 @@ def run_law(cfg: HilConfig, robot: RobotModel, law: str, link: DriveLink, traj: 
         raise
     finally:
         rec.torque_clamped, rec.desired_clamped, rec.adapting_cycles = clamped, dclamped, adapting
+        rec.stale_cycles = stale
         rec.wall_time_s = time.perf_counter() - t0
         rec.link_stats = link.stats()
     return rec

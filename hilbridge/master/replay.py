@@ -69,8 +69,26 @@ class ReplayedRun:
         }
 
 
-def replay(log_path: str | os.PathLike[str], layout: CycleLayout) -> ReplayedRun:
-    """Rebuild the per-SYNC signals of a candump log written by the master."""
+def _has_directions(log_path: str | os.PathLike[str]) -> bool:
+    """True when the log marks frames as sent (T) or received (R), as the master's recorder does;
+    ``candump -L`` of a bus (a third party's view) has no direction, every frame reads as Rx."""
+    for msg in can.LogReader(os.fspath(log_path)):
+        if not msg.is_rx:
+            return True
+    return False
+
+
+def replay(log_path: str | os.PathLike[str], layout: CycleLayout, *, directions: bool | None = None) -> ReplayedRun:
+    """Rebuild the per-SYNC signals of a candump log written by the master, or of a plain
+    ``candump -L`` capture of the bus.
+
+    Args:
+        directions: whether to trust the log's T/R markers (None: detect). Without them, a SYNC is
+            any 0x080 frame of 0 or 1 bytes (longer ones are malformed and skipped), TPDOs and
+            RPDOs are told apart by their COB-IDs.
+    """
+    if directions is None:
+        directions = _has_directions(log_path)
     cycles: list[ReplayedCycle] = []
     total = before = 0
     current: tuple[float, dict[int, bytes], dict[int, bytes]] | None = None
@@ -89,16 +107,18 @@ def replay(log_path: str | os.PathLike[str], layout: CycleLayout) -> ReplayedRun
         if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
             continue
         cob, data = msg.arbitration_id, bytes(msg.data)
-        if cob == COB_SYNC and not msg.is_rx:
+        sent = not msg.is_rx if directions else True
+        received = msg.is_rx if directions else True
+        if cob == COB_SYNC and sent and len(data) <= 1:
             close_cycle()
             current = (msg.timestamp, {}, {})
             continue
         if current is None:
             before += 1
             continue
-        if msg.is_rx and cob in layout.tpdo_cobs:
+        if received and cob in layout.tpdo_cobs:
             current[1].setdefault(cob, data)  # the first after the SYNC, as live
-        elif not msg.is_rx and cob in layout.rpdo_cobs:
+        elif sent and cob in layout.rpdo_cobs:
             current[2].setdefault(cob, data)  # later ones (shutdown quick stop) do not replace it
     close_cycle()
     return ReplayedRun(tuple(cycles), total, before)
