@@ -76,7 +76,7 @@ trajectory:
   seed: 7
 
 experiment:
-  periods: 4
+  periods: 3                             # the demo finishes in under two minutes through the bus
   laws: [baseline, nonadaptive, adaptive]
 
 bus:

@@ -99,6 +99,29 @@ def _write_per_joint_torque_limits(master: Master, cfg: HilConfig) -> None:
 def bus_link_factory(cfg: HilConfig, *, interface: str, channel: str | None, out_dir: Path,
                      embedded: bool, bitrate: int | None = None):
     """(factory, transport name, summary extras) for ``run_experiment``."""
+    factory = make_bus_factory(cfg, None, interface=interface, channel=channel, out_dir=out_dir,
+                               embedded=embedded, bitrate=bitrate)
+    extra = {"bus": {"interface": interface, "channel": channel or cfg.bus.channel, "clock": cfg.bus.clock,
+                     "embedded_drives": embedded}}
+    _warn_if_over_budget(cfg)
+    return factory, interface, extra
+
+
+def _warn_if_over_budget(cfg: HilConfig) -> None:
+    from hilbridge.protocol import busload
+
+    b = busload.budget(busload.default_frames(cfg.n_joints, first_node=cfg.node_ids[0]),
+                       1.0 / cfg.control.period_s, cfg.bus.bitrate_bit_per_s)
+    if not b.fits():
+        print(f"[hilbridge] warning: this PDO layout needs {b.load:.0%} of a {cfg.bus.bitrate_bit_per_s} bit/s bus "
+              f"at {1.0 / cfg.control.period_s:g} Hz (limit 70 %); fine on a virtual bus, not on a real one "
+              "(see 'hilbridge busload --config ...')", file=sys.stderr)
+
+
+def make_bus_factory(cfg: HilConfig, robot, *, interface: str, channel: str | None, out_dir: Path,
+                     embedded: bool, bitrate: int | None = None):
+    """A LinkFactory through the bus (top-level, so worker processes can build it; ``robot`` unused)."""
+    out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     transport = interface
 
@@ -140,6 +163,4 @@ def bus_link_factory(cfg: HilConfig, *, interface: str, channel: str | None, out
                 print(f"[hilbridge] {law}: drives left safe: {getattr(master, 'shutdown_report', '')}",
                       file=sys.stderr)
 
-    extra = {"bus": {"interface": interface, "channel": channel or cfg.bus.channel, "clock": cfg.bus.clock,
-                     "embedded_drives": embedded}}
-    return factory, transport, extra
+    return factory

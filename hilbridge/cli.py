@@ -51,16 +51,24 @@ def cmd_demo(args) -> int:
     from hilbridge.experiment.report import claims_table
     from hilbridge.experiment.runner import stderr_progress
 
-    cfg = _load(args, periods=args.periods)
-    factory, transport, extra = None, "direct", {}
-    if args.transport != "direct":
-        from hilbridge.busrun import bus_link_factory
+    import os
 
-        factory, transport, extra = bus_link_factory(cfg, interface=args.transport, channel=args.channel,
-                                                     out_dir=Path(args.out), embedded=True)
-    print(f"[hilbridge] running the paper's experiment ({transport}), outputs in {args.out}", file=sys.stderr)
-    summary = run_experiment(cfg, args.out, link_factory=factory, transport=transport,
-                             progress=stderr_progress, extra=extra, laws=_laws(args))
+    from hilbridge.experiment.paper import direct_link_factory
+
+    cfg = _load(args, periods=args.periods)
+    maker, kwargs, transport, extra = direct_link_factory, {}, "direct", {}
+    if args.transport != "direct":
+        from hilbridge.busrun import bus_link_factory, make_bus_factory
+
+        _, transport, extra = bus_link_factory(cfg, interface=args.transport, channel=args.channel,
+                                               out_dir=Path(args.out), embedded=True)
+        maker, kwargs = make_bus_factory, {"interface": args.transport, "channel": args.channel,
+                                           "out_dir": Path(args.out), "embedded": True}
+    jobs = args.jobs if args.jobs is not None else min(3, os.cpu_count() or 1)
+    print(f"[hilbridge] running the paper's experiment ({transport}, {jobs} worker process(es)), "
+          f"outputs in {args.out}", file=sys.stderr)
+    summary = run_experiment(cfg, args.out, factory_maker=maker, maker_kwargs=kwargs, transport=transport,
+                             progress=stderr_progress, extra=extra, laws=_laws(args), jobs=jobs)
     print(claims_table(summary))
     print(f"\nwrote {args.out}/summary.json, report.md and figures")
     ok = all(c["passed"] for c in summary["claims"])
@@ -141,6 +149,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="direct: plant coupled directly; virtual: the emulated drives on python-can's "
                         "in-process virtual bus (default)")
     d.add_argument("--channel", default="hilbridge-demo", help="virtual bus channel name")
+    d.add_argument("--jobs", type=int, help="laws run at once in worker processes (default: number of CPUs, "
+                   "at most 3); each run is deterministic, so this changes only the wall time")
     d.add_argument("--check", action="store_true", help="exit 1 when a claim of the paper does not hold")
     d.add_argument("--laws", help="comma-separated subset of baseline,nonadaptive,adaptive (default: the config's)")
     d.add_argument("--trajectory-period-s", type=float, help="override trajectory.period_s (shortened runs)")

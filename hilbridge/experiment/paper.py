@@ -90,11 +90,31 @@ def _write_json(path: Path, data: dict) -> None:
     os.replace(tmp, path)  # atomic: a reader never sees half a file
 
 
+FactoryMaker = Callable[..., LinkFactory]
+"""A picklable top-level function ``maker(cfg, robot, **kwargs) -> LinkFactory`` (for ``jobs > 1``)."""
+
+
+def _run_one(cfg: HilConfig, law: str, periods: int, maker: FactoryMaker, maker_kwargs: dict,
+             progress: ProgressFn | None) -> RunResult:
+    """One law in a worker process: everything is rebuilt from the (picklable) config."""
+    robot = build_robot(cfg)
+    traj = make_trajectory(cfg.trajectory, robot, source=cfg.source_path)
+    with maker(cfg, robot, **maker_kwargs)(law, traj) as link:
+        return run_law(cfg, robot, law, link, traj, periods=periods, progress=progress)
+
+
 def run_experiment(cfg: HilConfig, out_dir: str | Path, *, link_factory: LinkFactory | None = None,
                    periods: int | None = None, laws: tuple[str, ...] | None = None,
                    transport: str = "direct", progress: ProgressFn | None = None,
-                   figures: bool = True, extra: dict | None = None) -> dict:
-    """Run every law, write the outputs, return the summary (with its ``claims``)."""
+                   figures: bool = True, extra: dict | None = None,
+                   factory_maker: FactoryMaker | None = None, maker_kwargs: dict | None = None,
+                   jobs: int = 1) -> dict:
+    """Run every law, write the outputs, return the summary (with its ``claims``).
+
+    The laws are independent runs (each on a fresh plant). With ``jobs > 1`` and a
+    ``factory_maker`` they run in that many worker processes at once; the results are the same as
+    sequentially (each run is deterministic), only the wall time changes.
+    """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     robot = build_robot(cfg)
@@ -119,16 +139,30 @@ def run_experiment(cfg: HilConfig, out_dir: str | Path, *, link_factory: LinkFac
         **(extra or {}),
     }
     results: dict[str, RunResult] = {}
-    frames = misses = 0
-    for law in laws:
-        with factory(law, traj) as link:
-            res = run_law(cfg, robot, law, link, traj, periods=periods, progress=progress)
+
+    def record(law: str, res: RunResult) -> None:
         results[law] = res
-        summary["runs"][law] = run_summary(res)
-        frames += int(res.link_stats.get("frames", 0))
-        misses += int(res.link_stats.get("deadline_misses", 0))
-        summary["frames"], summary["deadline_misses"] = frames, misses
+        summary["runs"] = {k: run_summary(results[k]) for k in laws if k in results}  # config order
+        summary["frames"] = sum(int(r.link_stats.get("frames", 0)) for r in results.values())
+        summary["deadline_misses"] = sum(int(r.link_stats.get("deadline_misses", 0)) for r in results.values())
         _write_json(out / "summary.json", summary)
+
+    if jobs > 1 and factory_maker is not None and len(laws) > 1:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        ctx = multiprocessing.get_context("spawn")  # no inherited threads or pinocchio state
+        with ProcessPoolExecutor(max_workers=min(jobs, len(laws)), mp_context=ctx) as pool:
+            futures = {pool.submit(_run_one, cfg, law, periods, factory_maker, maker_kwargs or {}, progress): law
+                       for law in laws}
+            for fut in as_completed(futures):
+                record(futures[fut], fut.result())
+    else:
+        if factory_maker is not None and link_factory is None:
+            factory = factory_maker(cfg, robot, **(maker_kwargs or {}))
+        for law in laws:
+            with factory(law, traj) as link:
+                record(law, run_law(cfg, robot, law, link, traj, periods=periods, progress=progress))
     summary["claims"] = check_claims(summary)
     _write_json(out / "summary.json", summary)
     np.savez_compressed(out / "signals.npz", **{f"{law}_{k}": getattr(r, k) for law, r in results.items()

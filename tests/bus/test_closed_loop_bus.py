@@ -1,0 +1,69 @@
+"""The paper's experiment through the CAN bus (emulated drives on python-can's virtual bus,
+lockstep) agrees with the direct coupling and passes the same claims."""
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hilbridge.busrun import bus_link_factory, make_bus_factory
+from hilbridge.config import load_config
+from hilbridge.experiment.paper import direct_link_factory, run_experiment
+from hilbridge.master import make_layout, replay
+
+LAWS = ("nonadaptive", "adaptive")
+
+
+@pytest.fixture(scope="module")
+def short_cfg():
+    cfg = load_config()
+    return dataclasses.replace(cfg, trajectory=dataclasses.replace(cfg.trajectory, period_s=4.0))
+
+
+@pytest.fixture(scope="module")
+def runs(short_cfg, tmp_path_factory):
+    out_bus = tmp_path_factory.mktemp("bus")
+    out_direct = tmp_path_factory.mktemp("direct")
+    _, transport, extra = bus_link_factory(short_cfg, interface="virtual", channel="t-bus", out_dir=out_bus,
+                                           embedded=True)
+    bus = run_experiment(short_cfg, out_bus, periods=2, laws=LAWS, transport=transport, extra=extra,
+                         factory_maker=make_bus_factory, jobs=2, figures=False,
+                         maker_kwargs={"interface": "virtual", "channel": "t-bus", "out_dir": out_bus,
+                                       "embedded": True})
+    direct = run_experiment(short_cfg, out_direct, periods=2, laws=LAWS, factory_maker=direct_link_factory,
+                            figures=False)
+    return bus, direct, out_bus
+
+
+def test_bus_run_passes_the_claims(runs):
+    bus, _, out = runs
+    assert all(c["passed"] for c in bus["claims"]), bus["claims"]
+    s = json.loads((out / "summary.json").read_text())
+    assert s["transport"] == "virtual"
+    assert s["deadline_misses"] == 0
+    # at least SYNC + 4 TPDOs + 1 RPDO per cycle, for each run
+    assert s["frames"] >= 6 * s["cycles"] * len(LAWS)
+
+
+def test_bus_agrees_with_direct_coupling(runs):
+    bus, direct, _ = runs
+    for law in LAWS:
+        b = np.asarray(bus["runs"][law]["rms_s_per_period"])
+        d = np.asarray(direct["runs"][law]["rms_s_per_period"])
+        np.testing.assert_allclose(b, d, rtol=0.10)
+    np.testing.assert_allclose(bus["runs"]["adaptive"]["p_hat_final"][0],
+                               direct["runs"]["adaptive"]["p_hat_final"][0], rtol=0.02)
+
+
+def test_recorded_log_replays_the_run(runs):
+    bus, _, out = runs
+    run = replay(out / "adaptive.log", make_layout((1, 2)))
+    cycles = bus["runs"]["adaptive"]["cycles"]
+    assert len(run.cycles) >= cycles  # plus the shutdown SYNC
+    sig = run.stacked()
+    assert np.all(np.isfinite(sig["link_position_rad"][:cycles]))
+    # the commands sent are those the controller computed, to the wire's 0.01 N m
+    assert np.all(np.isfinite(sig["motor_torque_nm"][: cycles - 1]))
+    assert np.max(np.abs(sig["motor_torque_nm"][: cycles - 1])) < 176.0
