@@ -88,7 +88,9 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, on_signal)
     host_cls = _make_host_class()
     clock = args.clock or cfg.bus.clock
-    host = host_cls(bus, plant, cfg.node_ids, cfg.control.period_s, clock=clock,
+    # tick_s: heartbeats and timeouts are checked every 10 ms (their times are >= 100 ms); a finer
+    # tick only costs context switches, which are expensive under User-Mode Linux
+    host = host_cls(bus, plant, cfg.node_ids, cfg.control.period_s, clock=clock, tick_s=0.01,
                     reset_plant=lambda: plant.reset_at_rest(start))
     t0 = time.monotonic()
     try:

@@ -68,7 +68,8 @@ def cmd_demo(args) -> int:
     print(f"[hilbridge] running the paper's experiment ({transport}, {jobs} worker process(es)), "
           f"outputs in {args.out}", file=sys.stderr)
     summary = run_experiment(cfg, args.out, factory_maker=maker, maker_kwargs=kwargs, transport=transport,
-                             progress=stderr_progress, extra=extra, laws=_laws(args), jobs=jobs)
+                             progress=stderr_progress, extra=extra, laws=_laws(args), jobs=jobs,
+                             figures=not args.no_figures)
     print(claims_table(summary))
     print(f"\nwrote {args.out}/summary.json, report.md and figures")
     ok = all(c["passed"] for c in summary["claims"])
@@ -86,7 +87,7 @@ def cmd_run(args) -> int:
     factory, transport, extra = bus_link_factory(cfg, interface=args.interface, channel=args.channel,
                                                  out_dir=Path(args.out), embedded=False)
     summary = run_experiment(cfg, args.out, link_factory=factory, transport=transport,
-                             progress=stderr_progress, extra=extra, laws=_laws(args))
+                             progress=stderr_progress, extra=extra, laws=_laws(args), figures=not args.no_figures)
     print(claims_table(summary))
     print(f"\nwrote {args.out}/summary.json, report.md, figures and one candump log per law")
     ok = all(c["passed"] for c in summary["claims"])
@@ -154,6 +155,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--check", action="store_true", help="exit 1 when a claim of the paper does not hold")
     d.add_argument("--laws", help="comma-separated subset of baseline,nonadaptive,adaptive (default: the config's)")
     d.add_argument("--trajectory-period-s", type=float, help="override trajectory.period_s (shortened runs)")
+    d.add_argument("--no-figures", action="store_true", help="skip the PNG figures (summary and report only)")
     d.set_defaults(func=cmd_demo)
 
     r = sub.add_parser("run", help="run the experiment against drives already on a bus")
@@ -165,6 +167,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--check", action="store_true", help="exit 1 when a claim of the paper does not hold")
     r.add_argument("--laws", help="comma-separated subset of baseline,nonadaptive,adaptive (default: the config's)")
     r.add_argument("--trajectory-period-s", type=float, help="override trajectory.period_s (shortened runs)")
+    r.add_argument("--no-figures", action="store_true", help="skip the PNG figures (summary and report only)")
     r.set_defaults(func=cmd_run)
 
     k = sub.add_parser("ka-scan", help="measure the adaptation for several scales of the published K_a")

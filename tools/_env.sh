@@ -10,9 +10,15 @@ if [ ! -x "$VENV/bin/python" ]; then
     python3 -m venv "$VENV"
 fi
 if [ "$(cat "$STAMP" 2>/dev/null || true)" != "$want" ]; then
-    echo "[hilbridge] installing pinned dependencies (constraints.txt) into .venv ..." >&2
-    "$VENV/bin/python" -m pip install -q --disable-pip-version-check -c "$ROOT/constraints.txt" -e "$ROOT[test]" >&2
+    echo "[hilbridge] installing pinned dependencies (constraints.txt) into .venv (log: .venv/install.log) ..." >&2
+    if ! "$VENV/bin/python" -m pip install --disable-pip-version-check -c "$ROOT/constraints.txt" \
+            -e "$ROOT[test]" > "$VENV/install.log" 2>&1; then
+        tail -n 30 "$VENV/install.log" >&2
+        echo "[hilbridge] pip install failed; full log in .venv/install.log" >&2
+        exit 1
+    fi
     echo "$want" > "$STAMP"
+    echo "[hilbridge] dependencies installed" >&2
 else
     echo "[hilbridge] .venv up to date" >&2
 fi

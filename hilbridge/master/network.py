@@ -120,6 +120,7 @@ class Network:
         # No is_rx filter: python-can's socketcan reports is_rx=False for frames of other sockets on
         # some kernels (seen under User-Mode Linux 7.2). The master's bus must not receive its own
         # frames (python-can's default, receive_own_messages=False); they are recorded on send.
+        msg.is_rx = True  # so the recording marks it received (R), whatever the backend said
         with self._lock:
             if self.recorder is not None:
                 self.recorder.write(msg)
