@@ -45,6 +45,8 @@ def drive_identity() -> tuple[int, int]:
 def master_config(cfg: HilConfig) -> MasterConfig:
     vendor, product = drive_identity()
     b = cfg.bus
+    vendor = b.vendor_id if b.vendor_id is not None else vendor
+    product = b.product_code if b.product_code is not None else product
     bring = BringUpConfig(node_ids=cfg.node_ids, vendor_id=vendor, product_code=product,
                           torque_limit_nm=float(max(j.torque_limit_nm for j in cfg.robot.joints)),
                           master_id=b.master_node_id, master_heartbeat_s=b.heartbeat_period_s,

@@ -84,7 +84,12 @@ def cmd_run(args) -> int:
     from hilbridge.experiment.runner import stderr_progress
 
     cfg = _load(args, periods=args.periods)
-    factory, transport, extra = bus_link_factory(cfg, interface=args.interface, channel=args.channel,
+    interface = args.interface or cfg.bus.interface
+    channel = args.channel or cfg.bus.channel
+    if interface == "virtual":
+        print("[hilbridge] note: 'run' on the virtual interface needs drives in this process; use 'demo' for that",
+              file=sys.stderr)
+    factory, transport, extra = bus_link_factory(cfg, interface=interface, channel=channel,
                                                  out_dir=Path(args.out), embedded=False)
     summary = run_experiment(cfg, args.out, link_factory=factory, transport=transport,
                              progress=stderr_progress, extra=extra, laws=_laws(args), figures=not args.no_figures)
@@ -160,8 +165,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("run", help="run the experiment against drives already on a bus")
     _add_config(r)
-    r.add_argument("--interface", required=True, help="python-can interface (socketcan, virtual, pcan, ...)")
-    r.add_argument("--channel", required=True, help="python-can channel (vcan0, can0, ...)")
+    r.add_argument("--interface", help="python-can interface (socketcan, pcan, kvaser, ...); default: bus.interface "
+                   "of the config")
+    r.add_argument("--channel", help="python-can channel (vcan0, can0, ...); default: bus.channel of the config")
     r.add_argument("--out", default="out/run", help="output folder (default out/run)")
     r.add_argument("--periods", type=int, help="trajectory periods per run (default: from the config)")
     r.add_argument("--check", action="store_true", help="exit 1 when a claim of the paper does not hold")

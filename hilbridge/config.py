@@ -215,6 +215,10 @@ class BusConfig:
     node_ids: tuple[int, ...] = ()
     """One CANopen node id per joint; empty = 1..n."""
     clock: Literal["lockstep", "realtime"] = "lockstep"
+    vendor_id: int | None = None
+    """Expected 0x1018:01 of every drive; None: the value in the hilbridge joint drive's EDS."""
+    product_code: int | None = None
+    """Expected 0x1018:02 of every drive; None: the value in the EDS."""
     master_node_id: int = 127
     tpdo_deadline_s: float = 0.5
     """Lockstep: how long after SYNC the master waits for the TPDOs before counting them missing.

@@ -67,3 +67,20 @@ def test_recorded_log_replays_the_run(runs):
     # the commands sent are those the controller computed, to the wire's 0.01 N m
     assert np.all(np.isfinite(sig["motor_torque_nm"][: cycles - 1]))
     assert np.max(np.abs(sig["motor_torque_nm"][: cycles - 1])) < 176.0
+
+
+def test_identity_is_checked_against_the_config(short_cfg, tmp_path):
+    """A drive whose 0x1018 vendor id differs from bus.vendor_id stops the run at bring-up with
+    an error naming the node and the object."""
+    from hilbridge.errors import BringUpError
+    from hilbridge.experiment.trajectory import make_trajectory
+    from hilbridge.model import build_robot
+
+    cfg = dataclasses.replace(short_cfg, bus=dataclasses.replace(short_cfg.bus, vendor_id=0x1234))
+    factory = make_bus_factory(cfg, None, interface="virtual", channel="t-ident", out_dir=tmp_path, embedded=True)
+    traj = make_trajectory(cfg.trajectory, build_robot(cfg))
+    with pytest.raises(BringUpError) as info:
+        with factory("adaptive", traj):
+            pass
+    msg = str(info.value)
+    assert "node 1" in msg and "0x1018" in msg and "expected vendor 0x00001234" in msg, msg
