@@ -72,8 +72,11 @@ class BusLink:
             c = self.master.cycle.counters
             worst = [n for n, k in c.consecutive_misses.items() if k >= self.master.config.max_consecutive_misses]
             if worst:
+                hint = ("; in realtime mode this means the cycle takes longer than the period on this "
+                        "machine (see 'hilbridge bench'): use lockstep or a longer period"
+                        if self.master.config.mode == ClockMode.REALTIME else "")
                 raise BusTimeoutError(f"nodes {worst}: TPDOs missing in "
-                                      f"{self.master.config.max_consecutive_misses} consecutive cycles")
+                                      f"{self.master.config.max_consecutive_misses} consecutive cycles{hint}")
         return s.measurements  # stale joints are NaN; the runner skips the sample (never reused)
 
     def command(self, commands: DriveCommands) -> None:

@@ -121,7 +121,6 @@ def run_experiment(cfg: HilConfig, out_dir: str | Path, *, link_factory: LinkFac
     traj = make_trajectory(cfg.trajectory, robot, source=cfg.source_path)
     periods = periods or cfg.experiment.periods
     laws = laws or cfg.experiment.laws
-    factory = link_factory or direct_link_factory(cfg, robot)
     summary: dict = {
         "config": cfg.source_path,
         "transport": transport,
@@ -147,26 +146,24 @@ def run_experiment(cfg: HilConfig, out_dir: str | Path, *, link_factory: LinkFac
         summary["deadline_misses"] = sum(int(r.link_stats.get("deadline_misses", 0)) for r in results.values())
         _write_json(out / "summary.json", summary)
 
-    if jobs > 1 and factory_maker is not None and len(laws) > 1:
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor, as_completed
-
-        ctx = multiprocessing.get_context("spawn")  # no inherited threads or pinocchio state
-        with ProcessPoolExecutor(max_workers=min(jobs, len(laws)), mp_context=ctx) as pool:
-            futures = {pool.submit(_run_one, cfg, law, periods, factory_maker, maker_kwargs or {}, progress): law
-                       for law in laws}
-            for fut in as_completed(futures):
-                record(futures[fut], fut.result())
-    else:
-        if factory_maker is not None and link_factory is None:
-            factory = factory_maker(cfg, robot, **(maker_kwargs or {}))
-        for law in laws:
-            with factory(law, traj) as link:
-                record(law, run_law(cfg, robot, law, link, traj, periods=periods, progress=progress))
+    try:
+        _run_all(cfg, robot, traj, laws, periods, progress, record, link_factory, factory_maker,
+                 maker_kwargs, jobs)
+    except BaseException as err:
+        # No data is lost: the completed runs and the failed run up to its failure are written.
+        partial = getattr(err, "hilbridge_partial", None)
+        summary["failed"] = {"error": f"{type(err).__name__}: {err}",
+                             "law": partial.law if partial is not None else None,
+                             "cycles_completed": partial.cycles if partial is not None else 0}
+        if partial is not None and partial.cycles > 0:
+            record(partial.law, partial)
+        else:
+            _write_json(out / "summary.json", summary)
+        _save_signals(out, results)
+        raise
     summary["claims"] = check_claims(summary)
     _write_json(out / "summary.json", summary)
-    np.savez_compressed(out / "signals.npz", **{f"{law}_{k}": getattr(r, k) for law, r in results.items()
-                                                  for k in ("t", "q_d", "q", "s", "tau", "tau_m", "p_hat")})
+    _save_signals(out, results)
     if figures:
         from hilbridge.experiment.figures import write_figures
 
@@ -176,3 +173,34 @@ def run_experiment(cfg: HilConfig, out_dir: str | Path, *, link_factory: LinkFac
     write_report(out / "report.md", summary)
     _write_json(out / "summary.json", summary)
     return summary
+
+
+def _save_signals(out: Path, results: dict[str, RunResult]) -> None:
+    np.savez_compressed(out / "signals.npz", **{f"{law}_{k}": getattr(r, k) for law, r in results.items()
+                                                  for k in ("t", "q_d", "q", "s", "tau", "tau_m", "p_hat")})
+
+
+def _run_all(cfg, robot, traj, laws, periods, progress, record, link_factory, factory_maker, maker_kwargs,
+             jobs) -> None:
+    factory = link_factory or (factory_maker(cfg, robot, **(maker_kwargs or {})) if factory_maker else
+                               direct_link_factory(cfg, robot))
+    if jobs > 1 and factory_maker is not None and len(laws) > 1:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        ctx = multiprocessing.get_context("spawn")  # no inherited threads or pinocchio state
+        with ProcessPoolExecutor(max_workers=min(jobs, len(laws)), mp_context=ctx) as pool:
+            futures = {pool.submit(_run_one, cfg, law, periods, factory_maker, maker_kwargs or {}, progress): law
+                       for law in laws}
+            first_error: BaseException | None = None
+            for fut in as_completed(futures):  # a failed law does not lose the others' results
+                try:
+                    record(futures[fut], fut.result())
+                except Exception as err:  # noqa: BLE001 - re-raised below, after the others
+                    first_error = first_error or err
+            if first_error is not None:
+                raise first_error
+    else:
+        for law in laws:
+            with factory(law, traj) as link:
+                record(law, run_law(cfg, robot, law, link, traj, periods=periods, progress=progress))

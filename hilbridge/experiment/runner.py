@@ -156,8 +156,9 @@ def run_law(cfg: HilConfig, robot: RobotModel, law: str, link: DriveLink, traj: 
             adapting += int(info.adapting)
             if progress is not None and (k + 1) % per_period == 0:
                 progress(law, (k + 1) // per_period, periods)
-    except BaseException:
-        _truncate(rec, k)  # keep what was recorded up to the failure
+    except BaseException as err:
+        _truncate(rec, k)  # keep what was recorded up to the failure, and hand it to the caller
+        err.hilbridge_partial = rec  # type: ignore[attr-defined]  # pickled with the exception
         raise
     finally:
         rec.torque_clamped, rec.desired_clamped, rec.adapting_cycles = clamped, dclamped, adapting

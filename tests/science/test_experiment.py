@@ -57,3 +57,40 @@ def test_published_ka_in_si_is_too_slow(tmp_path):
     cfg = dataclasses.replace(cfg, control=dataclasses.replace(cfg.control, ka_scale=1.0))
     s = run_experiment(cfg, tmp_path, periods=1, laws=("adaptive",), figures=False)
     assert s["runs"]["adaptive"]["p_hat_final"][0] < 0.2 * 5.1
+
+
+def test_a_failing_run_keeps_its_data(tmp_path):
+    """A run that fails half way leaves summary.json (with the error and the cycles done) and the
+    signals up to the failure; the completed runs are kept."""
+    import contextlib
+
+    import numpy as np
+
+    from firmware_sim.physics import build_plant
+    from hilbridge.experiment.runner import DirectLink
+
+    cfg = load_config()
+
+    class Failing(DirectLink):
+        def sample(self):
+            if self.cycles == 700:
+                raise OSError("bus unplugged")
+            return super().sample()
+
+    def factory(law, traj):
+        @contextlib.contextmanager
+        def cm():
+            plant = build_plant(cfg)
+            plant.reset_at_rest(traj(0.0)[0])
+            yield (Failing if law == "adaptive" else DirectLink)(plant, cfg.control.period_s)
+        return cm()
+
+    with pytest.raises(OSError, match="unplugged"):
+        run_experiment(cfg, tmp_path, periods=1, laws=("nonadaptive", "adaptive"), link_factory=factory,
+                       figures=False)
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["failed"]["law"] == "adaptive" and "unplugged" in s["failed"]["error"]
+    assert s["failed"]["cycles_completed"] == 700
+    assert s["runs"]["nonadaptive"]["cycles"] == 10000 and s["runs"]["adaptive"]["cycles"] == 700
+    sig = np.load(tmp_path / "signals.npz")
+    assert sig["adaptive_s"].shape == (700, 2) and np.all(np.isfinite(sig["adaptive_s"]))
