@@ -45,10 +45,19 @@ def _laws(args) -> tuple[str, ...] | None:
     return laws
 
 
+def _finish(summary: dict, args, wrote: str) -> int:
+    """Print the claims table; exit 1 with --check when a claim does not hold."""
+    from hilbridge.experiment.report import claims_table
+
+    print(claims_table(summary))
+    print(f"\nwrote {args.out}/: {wrote}")
+    ok = all(c["passed"] for c in summary["claims"])
+    return 0 if ok or not args.check else 1
+
+
 def cmd_demo(args) -> int:
     """The paper's experiment on the default robot; see ``hilbridge demo --help``."""
     from hilbridge.experiment.paper import run_experiment
-    from hilbridge.experiment.report import claims_table
     from hilbridge.experiment.runner import stderr_progress
 
     import os
@@ -70,17 +79,14 @@ def cmd_demo(args) -> int:
     summary = run_experiment(cfg, args.out, factory_maker=maker, maker_kwargs=kwargs, transport=transport,
                              progress=stderr_progress, extra=extra, laws=_laws(args), jobs=jobs,
                              figures=not args.no_figures)
-    print(claims_table(summary))
-    print(f"\nwrote {args.out}/summary.json, report.md and figures")
-    ok = all(c["passed"] for c in summary["claims"])
-    return 0 if ok or not args.check else 1
+    return _finish(summary, args, "summary.json, report.md, figures and one candump log per law"
+                   if transport != "direct" else "summary.json, report.md and figures")
 
 
 def cmd_run(args) -> int:
     """The experiment against drives already on a bus (firmware-sim in another process, or real)."""
     from hilbridge.busrun import bus_link_factory
     from hilbridge.experiment.paper import run_experiment
-    from hilbridge.experiment.report import claims_table
     from hilbridge.experiment.runner import stderr_progress
 
     cfg = _load(args, periods=args.periods)
@@ -93,10 +99,7 @@ def cmd_run(args) -> int:
                                                  out_dir=Path(args.out), embedded=False)
     summary = run_experiment(cfg, args.out, link_factory=factory, transport=transport,
                              progress=stderr_progress, extra=extra, laws=_laws(args), figures=not args.no_figures)
-    print(claims_table(summary))
-    print(f"\nwrote {args.out}/summary.json, report.md, figures and one candump log per law")
-    ok = all(c["passed"] for c in summary["claims"])
-    return 0 if ok or not args.check else 1
+    return _finish(summary, args, "summary.json, report.md, figures and one candump log per law")
 
 
 def cmd_ka_scan(args) -> int:
@@ -140,6 +143,16 @@ def cmd_busload(args) -> int:
     return busload.main(argv)
 
 
+def _add_experiment_options(p: argparse.ArgumentParser, out: str) -> None:
+    _add_config(p)
+    p.add_argument("--out", default=out, help=f"output folder (default {out})")
+    p.add_argument("--periods", type=int, help="trajectory periods per run (default: from the config)")
+    p.add_argument("--check", action="store_true", help="exit 1 when a claim of the paper does not hold")
+    p.add_argument("--laws", help="comma-separated subset of baseline,nonadaptive,adaptive (default: the config's)")
+    p.add_argument("--trajectory-period-s", type=float, help="override trajectory.period_s (shortened runs)")
+    p.add_argument("--no-figures", action="store_true", help="skip the PNG figures (summary and report only)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="hilbridge", description="Hardware-in-the-loop bridge over CAN (CANopen "
                                 "CiA 301/402) for flexible-joint robots: the paper's controllers against "
@@ -148,39 +161,28 @@ def build_parser() -> argparse.ArgumentParser:
 
     d = sub.add_parser("demo", help="run the paper's experiment (baseline, non-adaptive, adaptive) and write "
                        "summary.json, report.md and figures")
-    _add_config(d)
-    d.add_argument("--out", default="out/demo", help="output folder (default out/demo)")
-    d.add_argument("--periods", type=int, help="trajectory periods per run (default: from the config)")
+    _add_experiment_options(d, "out/demo")
     d.add_argument("--transport", default="virtual", choices=["direct", "virtual"],
                    help="direct: plant coupled directly; virtual: the emulated drives on python-can's "
                         "in-process virtual bus (default)")
     d.add_argument("--channel", default="hilbridge-demo", help="virtual bus channel name")
     d.add_argument("--jobs", type=int, help="laws run at once in worker processes (default: number of CPUs, "
                    "at most 3); each run is deterministic, so this changes only the wall time")
-    d.add_argument("--check", action="store_true", help="exit 1 when a claim of the paper does not hold")
-    d.add_argument("--laws", help="comma-separated subset of baseline,nonadaptive,adaptive (default: the config's)")
-    d.add_argument("--trajectory-period-s", type=float, help="override trajectory.period_s (shortened runs)")
-    d.add_argument("--no-figures", action="store_true", help="skip the PNG figures (summary and report only)")
     d.set_defaults(func=cmd_demo)
 
     r = sub.add_parser("run", help="run the experiment against drives already on a bus")
-    _add_config(r)
+    _add_experiment_options(r, "out/run")
     r.add_argument("--interface", help="python-can interface (socketcan, pcan, kvaser, ...); default: bus.interface "
                    "of the config")
     r.add_argument("--channel", help="python-can channel (vcan0, can0, ...); default: bus.channel of the config")
-    r.add_argument("--out", default="out/run", help="output folder (default out/run)")
-    r.add_argument("--periods", type=int, help="trajectory periods per run (default: from the config)")
-    r.add_argument("--check", action="store_true", help="exit 1 when a claim of the paper does not hold")
-    r.add_argument("--laws", help="comma-separated subset of baseline,nonadaptive,adaptive (default: the config's)")
-    r.add_argument("--trajectory-period-s", type=float, help="override trajectory.period_s (shortened runs)")
-    r.add_argument("--no-figures", action="store_true", help="skip the PNG figures (summary and report only)")
     r.set_defaults(func=cmd_run)
 
     k = sub.add_parser("ka-scan", help="measure the adaptation for several scales of the published K_a")
     _add_config(k)
-    k.add_argument("--scales", type=float, nargs="+", default=[1.0, 57.3, 300.0, 1000.0, 3000.0])
-    k.add_argument("--periods", type=int, default=4)
-    k.add_argument("--out", default="out/ka-scan")
+    k.add_argument("--scales", type=float, nargs="+", default=[1.0, 57.3, 300.0, 1000.0, 3000.0],
+                   help="multiples of the published K_a to try (default: 1 57.3 300 1000 3000)")
+    k.add_argument("--periods", type=int, default=3, help="trajectory periods per run (default 3)")
+    k.add_argument("--out", default="out/ka-scan", help="output folder, one sub-folder per scale")
     k.set_defaults(func=cmd_ka_scan)
 
     bn = sub.add_parser("bench", help="cycle cost: controller + plant coupled directly vs through the CAN bus "
