@@ -141,6 +141,7 @@ def make_bus_factory(cfg: HilConfig, robot, *, interface: str, channel: str | No
         master_bus = can.Bus(interface=interface, channel=chan, **kwargs)
         stack = contextlib.ExitStack()
         stack.callback(master_bus.shutdown)
+        master: Master | None = None
         try:
             if embedded:
                 from firmware_sim.drive import DriveHost
@@ -163,9 +164,10 @@ def make_bus_factory(cfg: HilConfig, robot, *, interface: str, channel: str | No
             _write_per_joint_torque_limits(master, cfg)
             yield BusLink(master, transport)
         finally:
-            stack.close()
-            if embedded is False:
-                print(f"[hilbridge] {law}: drives left safe: {getattr(master, 'shutdown_report', '')}",
+            stack.close()  # the master's exit puts every drive it reached in a safe state, with a reason
+            report = master.shutdown_report if master is not None else None
+            if report is not None:
+                print(f"[hilbridge] {law}: drives left safe (quick stop, disabled, pre-operational): {report}",
                       file=sys.stderr)
 
     return factory
