@@ -21,10 +21,10 @@ def _save(fig, path: Path) -> str:
     return path.name
 
 
-def _plot_s(res: RunResult, title: str, path: Path, ylim: float | None) -> str:
+def _plot_s(res: RunResult, title: str, path: Path, ylim: float | None, names) -> str:
     fig, ax = plt.subplots(figsize=(8, 3.6))
     for j in range(res.s.shape[1]):
-        ax.plot(res.t, res.s[:, j], lw=0.8, label=f"joint {j + 1}")
+        ax.plot(res.t, res.s[:, j], lw=0.8, label=names[j])
     for k in range(1, int(res.t[-1] // res.trajectory_period_s) + 1):
         ax.axvline(k * res.trajectory_period_s, color="0.8", lw=0.6)
     ax.set_xlabel("t (s)")
@@ -54,21 +54,22 @@ def write_figures(out: Path, traj: SumOfSines, results: dict[str, RunResult], ro
     if "nonadaptive" in results:
         ylim = 1.1 * float(np.max(np.abs(results["nonadaptive"].s)))
         names.append(_plot_s(results["nonadaptive"], "Fig. 3: tracking error s without adaptation",
-                             out / "fig3_s_nonadaptive.png", ylim))
+                             out / "fig3_s_nonadaptive.png", ylim, robot.joint_names))
     if "adaptive" in results:
         names.append(_plot_s(results["adaptive"], "Fig. 4: tracking error s with adaptation (same scale as fig. 3)",
-                             out / "fig4_s_adaptive.png", ylim))
+                             out / "fig4_s_adaptive.png", ylim, robot.joint_names))
         res = results["adaptive"]
         fig, axes = plt.subplots(1, res.p_hat.shape[1], figsize=(10, 3.2))
         for i, ax in enumerate(np.atleast_1d(axes)):
             ax.plot(res.t, res.p_hat[:, i], label="estimate")
             ax.axhline(robot.p_true_unknown[i], color="k", ls="--", lw=0.8, label="true")
-            ax.set_title(robot.unknown_names[i])
+            unit = {"m": "kg"}.get(robot.unknown_names[i], "kg m" if robot.unknown_names[i].startswith("mc") else "kg m²")
+            ax.set_title(f"{robot.unknown_names[i]} ({unit})")
             ax.set_xlabel("t (s)")
             ax.grid(alpha=0.3)
         np.atleast_1d(axes)[0].legend()
         fig.suptitle("Fig. 5: evolution of p_hat_unknown")
         names.append(_save(fig, out / "fig5_p_hat.png"))
     if "baseline" in results:
-        names.append(_plot_s(results["baseline"], "Baseline (16): tracking error s", out / "fig_s_baseline.png", ylim))
+        names.append(_plot_s(results["baseline"], "Baseline (16): tracking error s", out / "fig_s_baseline.png", ylim, robot.joint_names))
     return names
