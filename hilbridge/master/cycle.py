@@ -12,6 +12,15 @@ A TPDO that does not arrive before the deadline is never replaced by an older on
 has NaN for its signals and ``fresh[j] = False`` and the caller decides. :meth:`exchange`
 applies the default policy: stop with :class:`BusTimeoutError` after ``max_consecutive_misses``
 missed cycles of a joint in a row.
+
+Receiving: with the network's notifier thread running, the TPDOs are collected by the thread and
+the cycle waits on an event (one thread hand-off per cycle). With the thread paused
+(:meth:`Network.pause_thread`, what :class:`~hilbridge.master.master.Master` does for the cyclic
+phase) the cycle receives itself with :meth:`Network.poll`: before the SYNC it dispatches what is
+queued (late TPDOs, EMCY, heartbeats: with the window closed, so they count and are recorded
+before the SYNC as the thread would have), and after the SYNC it polls until all TPDOs are in or
+the deadline passes. The clock is read once after the SYNC and again only after a poll that
+returned without completing the set (each read is a syscall under User-Mode Linux).
 """
 
 from __future__ import annotations
@@ -152,10 +161,22 @@ class CyclicExchange:
             self._all_in.clear()
 
     # --- the cycle ------------------------------------------------------------------------------
-    def _wait_for_tick(self) -> None:
+    #: polling mode: at most this many queued frames are dispatched before a SYNC (bounds a flood)
+    MAX_DRAIN = 256
+
+    def _drain(self) -> None:
+        # polling mode, window closed: dispatch what came since the last cycle (late TPDOs, EMCY, ...)
+        poll = self.network.poll
+        for _ in range(self.MAX_DRAIN):
+            if not poll(0.0):
+                return
+
+    def _wait_for_tick(self, polling: bool = False) -> None:
         now = time.perf_counter()
         if self._t0 is None:
             self._t0, self._tick = now, 0
+            if polling:
+                self._drain()
             return
         self._tick += 1
         due = self._t0 + self._tick * self.period_s
@@ -166,9 +187,20 @@ class CyclicExchange:
             self._tick += skipped
             due = self._t0 + self._tick * self.period_s
         if due > now:
-            time.sleep(due - now)
-        elif now - due > 0.5 * self.period_s:
+            if not polling:
+                time.sleep(due - now)
+                return
+            # receive while waiting for the tick: frames are handled as they come, window closed
+            left = due - now
+            while self.network.poll(left):
+                left = due - time.perf_counter()
+                if left <= 0:
+                    break
+            return
+        if now - due > 0.5 * self.period_s:
             self.counters.late_syncs += 1
+        if polling:
+            self._drain()
 
     def sync_and_collect(self, deadline_s: float | None = None) -> CycleSample:
         """Send SYNC, wait up to ``deadline_s`` after it for every TPDO of this SYNC, decode.
@@ -176,15 +208,28 @@ class CyclicExchange:
         Raises:
             NodeFaultError: a fault EMCY came in, or a statusword says Fault.
         """
-        if self.emcy is not None:
-            self.emcy.raise_if_fault()
-        if self.mode == ClockMode.REALTIME:
-            self._wait_for_tick()
+        network = self.network
+        polling = network.paused
+        if polling:
+            if self.mode == ClockMode.REALTIME:
+                self._wait_for_tick(polling=True)
+            else:
+                self._drain()
+            if self.emcy is not None:
+                self.emcy.raise_if_fault()
+        else:
+            if self.emcy is not None:
+                self.emcy.raise_if_fault()
+            if self.mode == ClockMode.REALTIME:
+                self._wait_for_tick()
         wait = self.deadline_s if deadline_s is None else deadline_s
-        self.network.send(self._sync_frame, before_send=self._open_window)
+        network.send(self._sync_frame, before_send=self._open_window)
         t_sync = time.perf_counter()
         self._cycle += 1
-        self._all_in.wait(max(0.0, t_sync + wait - time.perf_counter()))
+        if polling:
+            self._collect_polling(t_sync + wait, wait)
+        else:
+            self._all_in.wait(max(0.0, t_sync + wait - time.perf_counter()))
         with self._lock:
             self._open = False
             frames = dict(self._got)
@@ -199,6 +244,16 @@ class CyclicExchange:
             self.emcy.raise_if_fault()
         self._check_statuswords(sample)
         return sample
+
+    def _collect_polling(self, t_end: float, left: float) -> None:
+        # receive on this thread until every TPDO of this SYNC is in or t_end (perf_counter) passes
+        poll = self.network.poll
+        all_in = self._all_in
+        while left > 0.0:
+            poll(left)
+            if all_in.is_set():
+                return
+            left = t_end - time.perf_counter()
 
     def _check_statuswords(self, sample: CycleSample) -> None:
         sw = sample.measurements.statusword

@@ -45,6 +45,9 @@ class MasterConfig:
         sdo_timeout_s: SDO answer timeout during bring-up (s).
         shutdown_sdo_timeout_s: SDO answer timeout during shutdown (s), short: a dead node must
             not hold up the others.
+        poll_cycle: receive on the control thread during the cyclic phase (the network's notifier
+            thread is paused from the first cycle until shutdown or an error), saving a thread
+            hand-off per cycle; False keeps the notifier thread (the former behaviour).
     """
 
     bringup: BringUpConfig
@@ -54,6 +57,7 @@ class MasterConfig:
     max_consecutive_misses: int = 3
     sdo_timeout_s: float = 0.5
     shutdown_sdo_timeout_s: float = 0.1
+    poll_cycle: bool = True
 
 
 @dataclass(slots=True)
@@ -113,14 +117,35 @@ class Master:
         return bring_up(self.nmt, self.sdos, self.layout.nodes, self.config.bringup, self.report)
 
     # --- cycle (delegates) ----------------------------------------------------------------------
+    # The cyclic phase receives on the calling thread (see ``MasterConfig.poll_cycle``): the first
+    # cycle pauses the notifier thread; an error of a cycle and shutdown start it again (SDO, NMT
+    # waits and anything the caller does after a failed cycle need it).
+    def _enter_cyclic(self) -> None:
+        if self.config.poll_cycle and not self.network.paused and self.network.running:
+            self.network.pause_thread()
+
     def sync_and_collect(self, deadline_s: float | None = None) -> CycleSample:
-        return self.cycle.sync_and_collect(deadline_s)
+        self._enter_cyclic()
+        try:
+            return self.cycle.sync_and_collect(deadline_s)
+        except BaseException:
+            self.network.resume_thread()
+            raise
 
     def send_commands(self, tau_m_nm, controlwords=None) -> None:
-        self.cycle.send_commands(tau_m_nm, controlwords)
+        try:
+            self.cycle.send_commands(tau_m_nm, controlwords)
+        except BaseException:
+            self.network.resume_thread()
+            raise
 
     def exchange(self, commands: DriveCommands | None) -> DriveMeasurements:
-        return self.cycle.exchange(commands)
+        self._enter_cyclic()
+        try:
+            return self.cycle.exchange(commands)
+        except BaseException:
+            self.network.resume_thread()
+            raise
 
     # --- shutdown -------------------------------------------------------------------------------
     def shutdown(self, reason: str = "shutdown requested") -> str:
@@ -135,6 +160,7 @@ class Master:
         rep = ShutdownReport(reason)
         self.shutdown_report = rep
         try:
+            self.network.resume_thread()  # the SDO and NMT steps below wait on the receive thread
             if self.network.running:
                 self._make_safe(rep)
         finally:

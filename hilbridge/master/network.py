@@ -9,6 +9,11 @@ then handed to the subscribers of their COB-ID while the lock is held, and a sen
 on the bus and recorded under the same lock. The log therefore has the frames in the order the
 master handled them, which makes the replay rebuild exactly the per-cycle grouping of the run.
 Subscriber callbacks run on the notifier thread and must only store the frame (no I/O).
+
+Polling mode (the cyclic phase): :meth:`Network.pause_thread` stops the notifier thread and
+:meth:`Network.poll` then receives on the calling thread, dispatching exactly like the thread
+(recording, counters, subscribers); :meth:`Network.resume_thread` starts the thread again. This
+saves the thread hand-off per received frame, which costs 1-2 ms under User-Mode Linux.
 """
 
 from __future__ import annotations
@@ -62,6 +67,7 @@ class Network:
         self._notifier: can.Notifier | None = None
         self._tasks: list[can.broadcastmanager.CyclicSendTaskABC] = []
         self._closed = False
+        self._paused = False  # notifier stopped on purpose: only poll() receives
         self.last_callback_error: BaseException | None = None
 
     # --- life cycle -------------------------------------------------------------------------
@@ -69,9 +75,48 @@ class Network:
         """Start the notifier thread; returns self so that ``with Network(bus).start():`` works."""
         if self._closed:
             raise HilbridgeError("network already closed")
-        if self._notifier is None:
+        if self._notifier is None and not self._paused:
             self._notifier = can.Notifier(self.bus, [self._on_message], timeout=self._poll_s)
         return self
+
+    def pause_thread(self) -> None:
+        """Stop (and join) the notifier thread: from now on only :meth:`poll` receives; idempotent.
+
+        Takes up to ``poll_s`` (the thread finishes its current receive). Must not be called
+        from a subscriber callback.
+        """
+        if self._closed:
+            return
+        self._paused = True
+        notifier, self._notifier = self._notifier, None
+        if notifier is not None:
+            notifier.stop(timeout=max(1.0, 10 * self._poll_s))
+
+    def resume_thread(self) -> None:
+        """Start the notifier thread again after :meth:`pause_thread`; idempotent, no-op when closed."""
+        if not self._paused or self._closed:
+            return
+        self._paused = False
+        self._notifier = can.Notifier(self.bus, [self._on_message], timeout=self._poll_s)
+
+    @property
+    def paused(self) -> bool:
+        """The notifier thread is paused: frames are received only by :meth:`poll`."""
+        return self._paused
+
+    def poll(self, timeout_s: float) -> bool:
+        """Receive at most one frame on the calling thread (wait up to ``timeout_s``) and dispatch it.
+
+        Only while the thread is paused (see :meth:`pause_thread`). Returns whether a frame came.
+        The frame is handled exactly as the notifier thread would (recording, counters, subscribers).
+        """
+        if not self._paused or self._closed:
+            raise HilbridgeError("poll() needs a paused, open network (the notifier thread receives otherwise)")
+        msg = self.bus.recv(timeout_s)
+        if msg is None:
+            return False
+        self._on_message(msg)
+        return True
 
     def close(self) -> None:
         """Stop the periodic tasks and the notifier, flush and close the recorder; idempotent."""
@@ -100,8 +145,8 @@ class Network:
 
     @property
     def running(self) -> bool:
-        """Started and not closed: frames are being received and routed."""
-        return self._notifier is not None and not self._closed
+        """Started and not closed: frames are being received and routed (by the thread or by poll)."""
+        return (self._notifier is not None or self._paused) and not self._closed
 
     # --- routing ----------------------------------------------------------------------------
     def subscribe(self, cob_id: int, callback: Subscriber) -> None:
@@ -116,7 +161,7 @@ class Network:
                 subs.remove(callback)
 
     def _on_message(self, msg: can.Message) -> None:
-        # Runs on the notifier thread: must never raise (the notifier would die silently).
+        # Runs on the notifier thread (or in poll): must never raise (the notifier would die silently).
         # No is_rx filter: python-can's socketcan reports is_rx=False for frames of other sockets on
         # some kernels (seen under User-Mode Linux 7.2). The master's bus must not receive its own
         # frames (python-can's default, receive_own_messages=False); they are recorded on send.

@@ -11,6 +11,7 @@ with the code the client sent; no answer in time sends abort 0x05040000 and rais
 from __future__ import annotations
 
 import queue
+import time
 
 from hilbridge.errors import HilbridgeError, ProtocolError, SdoAbortError, SdoTimeoutError
 from hilbridge.protocol import codec
@@ -122,7 +123,7 @@ class SdoClient:
     def _request(self, frame: Frame, index: int, sub: int) -> SdoMessage:
         self.network.send(frame)
         try:
-            raw = self._rx.get(timeout=self.timeout_s)
+            raw = self._answer()
         except queue.Empty:
             self._send_abort(index, sub, SdoAbort.TIMEOUT)
             raise SdoTimeoutError(
@@ -136,6 +137,18 @@ class SdoClient:
         if msg.kind == SdoKind.ABORT:
             raise SdoAbortError(self.node_id, index, sub, msg.abort_code, describe(msg.abort_code))
         return msg
+
+    def _answer(self) -> Frame:
+        if not self.network.paused:
+            return self._rx.get(timeout=self.timeout_s)
+        # the network's thread is paused (cyclic phase): receive on this thread
+        deadline = time.monotonic() + self.timeout_s
+        while self._rx.empty():
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise queue.Empty
+            self.network.poll(left)
+        return self._rx.get_nowait()
 
     def _send_abort(self, index: int, sub: int, code: int) -> None:
         try:
