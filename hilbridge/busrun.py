@@ -49,6 +49,7 @@ def master_config(cfg: HilConfig) -> MasterConfig:
     product = b.product_code if b.product_code is not None else product
     bring = BringUpConfig(node_ids=cfg.node_ids, vendor_id=vendor, product_code=product,
                           torque_limit_nm=float(max(j.torque_limit_nm for j in cfg.robot.joints)),
+                          torque_limits_nm=tuple(float(j.torque_limit_nm) for j in cfg.robot.joints),
                           master_id=b.master_node_id, master_heartbeat_s=b.heartbeat_period_s,
                           consumer_time_s=max(4 * b.heartbeat_period_s, 0.2))
     mode = ClockMode.LOCKSTEP if b.clock == "lockstep" else ClockMode.REALTIME
@@ -88,17 +89,6 @@ class BusLink:
         return {"frames": int(n.sent + n.received), "deadline_misses": int(c.missing_tpdos + c.late_tpdos),
                 "late_syncs": int(c.late_syncs), "saturated_commands": int(c.saturated_commands),
                 "foreign_frames": int(n.foreign), "unrouted_frames": int(n.unrouted)}
-
-
-def _write_per_joint_torque_limits(master: Master, cfg: HilConfig) -> None:
-    from hilbridge.master.bringup import torque_limit_permille
-    from hilbridge.protocol.constants import OD_RATED_TORQUE
-
-    for nid, joint in zip(cfg.node_ids, cfg.robot.joints):
-        sdo = master.sdos[nid]
-        permille = torque_limit_permille(joint.torque_limit_nm, sdo.read_uint(OD_RATED_TORQUE, 0))
-        if permille is not None:
-            sdo.write_uint(0x6072, 0, permille, 2)
 
 
 def bus_link_factory(cfg: HilConfig, *, interface: str, channel: str | None, out_dir: Path,
@@ -161,7 +151,6 @@ def make_bus_factory(cfg: HilConfig, robot, *, interface: str, channel: str | No
             master = Master(master_bus, master_config(cfg), log_path=out_dir / f"{law}.log")
             stack.enter_context(master)
             master.bring_up()
-            _write_per_joint_torque_limits(master, cfg)
             yield BusLink(master, transport)
         finally:
             stack.close()  # the master's exit puts every drive it reached in a safe state, with a reason

@@ -75,13 +75,24 @@ class BringUpConfig:
     abort_connection: AbortConnectionOption = AbortConnectionOption.QUICK_STOP
     bootup_timeout_s: float = 1.0
     enable_timeout_s: float = 0.5
+    torque_limits_nm: tuple[float, ...] = ()
+    """Per-node torque limits (N m), in ``node_ids`` order; empty: ``torque_limit_nm`` for every node."""
 
     def __post_init__(self) -> None:
         if not self.node_ids or len(set(self.node_ids)) != len(self.node_ids):
             raise BringUpError(f"node ids {self.node_ids} must be non-empty and distinct")
+        if self.torque_limits_nm and len(self.torque_limits_nm) != len(self.node_ids):
+            raise BringUpError(f"torque_limits_nm has {len(self.torque_limits_nm)} values for "
+                               f"{len(self.node_ids)} nodes")
         if self.consumer_time_s <= self.master_heartbeat_s:
             raise BringUpError(
                 f"consumer time {self.consumer_time_s} s must exceed the master heartbeat {self.master_heartbeat_s} s")
+
+    def torque_limit_for(self, node_id: int) -> float:
+        """The torque limit (N m) to write to this node's 0x6072."""
+        if self.torque_limits_nm:
+            return self.torque_limits_nm[self.node_ids.index(node_id)]
+        return self.torque_limit_nm
 
 
 @dataclass(slots=True)
@@ -175,9 +186,10 @@ def configure_drive(sdo: SdoClient, config: BringUpConfig) -> None:
     def go() -> None:
         sdo.write_int(OD_MODES_OF_OPERATION, 0, OperationMode.CYCLIC_SYNC_TORQUE, 1)
         rated_mnm = sdo.read_uint(OD_RATED_TORQUE, 0)
-        permille = torque_limit_permille(config.torque_limit_nm, rated_mnm)
+        limit_nm = config.torque_limit_for(sdo.node_id)
+        permille = torque_limit_permille(limit_nm, rated_mnm)
         if permille is None:
-            raise BringUpError(f"node {sdo.node_id}: torque limit {config.torque_limit_nm} N m does not fit 0x6072 "
+            raise BringUpError(f"node {sdo.node_id}: torque limit {limit_nm} N m does not fit 0x6072 "
                                f"(rated torque 0x6076 = {rated_mnm} mN m)")
         sdo.write_uint(OD_MAX_TORQUE, 0, permille, 2)
         sdo.write_int(OD_ABORT_CONNECTION, 0, int(config.abort_connection), 2)

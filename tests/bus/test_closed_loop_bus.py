@@ -84,3 +84,15 @@ def test_identity_is_checked_against_the_config(short_cfg, tmp_path):
             pass
     msg = str(info.value)
     assert "node 1" in msg and "0x1018" in msg and "expected vendor 0x00001234" in msg, msg
+
+
+def test_bring_up_writes_each_joints_torque_limit(short_cfg, tmp_path):
+    """0x6072 is per mille of the rated torque (176 N m in the EDS), rounded down: joint 2's
+    176 N m is 1000, joint 4's 100 N m is 568."""
+    from hilbridge.experiment.trajectory import make_trajectory
+    from hilbridge.model import build_robot
+
+    factory = make_bus_factory(short_cfg, None, interface="virtual", channel="t-limit", out_dir=tmp_path,
+                               embedded=True)
+    with factory("adaptive", make_trajectory(short_cfg.trajectory, build_robot(short_cfg))) as link:
+        assert [link.master.sdos[n].read_uint(0x6072, 0) for n in (1, 2)] == [1000, 568]
