@@ -15,6 +15,7 @@ Every frame is recorded to ``<out>/<law>.log`` (candump format) by the master.
 from __future__ import annotations
 
 import contextlib
+import functools
 import itertools
 import os
 import sys
@@ -22,18 +23,16 @@ import time
 from pathlib import Path
 
 import can
-import numpy as np
 
 from hilbridge.config import HilConfig
-from hilbridge.errors import BusTimeoutError
 from hilbridge.master import BringUpConfig, ClockMode, Master, MasterConfig
-from hilbridge.protocol import codec
 from hilbridge.protocol.constants import NmtCommand
 from hilbridge.signals import DriveCommands, DriveMeasurements
 
 _channel_counter = itertools.count()
 
 
+@functools.lru_cache(maxsize=None)
 def drive_identity() -> tuple[int, int]:
     """(vendor id, product code) of the hilbridge joint drive, from its EDS."""
     from hilbridge.protocol.od import load_dictionary
@@ -48,7 +47,6 @@ def master_config(cfg: HilConfig) -> MasterConfig:
     vendor = b.vendor_id if b.vendor_id is not None else vendor
     product = b.product_code if b.product_code is not None else product
     bring = BringUpConfig(node_ids=cfg.node_ids, vendor_id=vendor, product_code=product,
-                          torque_limit_nm=float(max(j.torque_limit_nm for j in cfg.robot.joints)),
                           torque_limits_nm=tuple(float(j.torque_limit_nm) for j in cfg.robot.joints),
                           master_id=b.master_node_id, master_heartbeat_s=b.heartbeat_period_s,
                           consumer_time_s=max(4 * b.heartbeat_period_s, 0.2))
@@ -69,15 +67,8 @@ class BusLink:
     def sample(self) -> DriveMeasurements:
         s = self.master.sync_and_collect()
         self.stale = not s.complete
-        if not s.complete:
-            c = self.master.cycle.counters
-            worst = [n for n, k in c.consecutive_misses.items() if k >= self.master.config.max_consecutive_misses]
-            if worst:
-                hint = ("; in realtime mode this means the cycle takes longer than the period on this "
-                        "machine (see 'hilbridge bench'): use lockstep or a longer period"
-                        if self.master.config.mode == ClockMode.REALTIME else "")
-                raise BusTimeoutError(f"nodes {worst}: TPDOs missing in "
-                                      f"{self.master.config.max_consecutive_misses} consecutive cycles{hint}")
+        if self.stale:
+            self.master.cycle.raise_if_missing(s)
         return s.measurements  # stale joints are NaN; the runner skips the sample (never reused)
 
     def command(self, commands: DriveCommands) -> None:
@@ -96,10 +87,14 @@ def bus_link_factory(cfg: HilConfig, *, interface: str, channel: str | None, out
     """(factory, transport name, summary extras) for ``run_experiment``."""
     factory = make_bus_factory(cfg, None, interface=interface, channel=channel, out_dir=out_dir,
                                embedded=embedded, bitrate=bitrate)
-    extra = {"bus": {"interface": interface, "channel": channel or cfg.bus.channel, "clock": cfg.bus.clock,
-                     "embedded_drives": embedded}}
+    return factory, interface, bus_summary(cfg, interface=interface, channel=channel, embedded=embedded)
+
+
+def bus_summary(cfg: HilConfig, *, interface: str, channel: str | None, embedded: bool) -> dict:
+    """The ``bus`` entry of summary.json; warns on stderr when the layout would not fit a real bus."""
     _warn_if_over_budget(cfg)
-    return factory, interface, extra
+    return {"bus": {"interface": interface, "channel": channel or cfg.bus.channel, "clock": cfg.bus.clock,
+                    "embedded_drives": embedded}}
 
 
 def _warn_if_over_budget(cfg: HilConfig) -> None:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 from pathlib import Path
 
@@ -67,10 +66,10 @@ def cmd_demo(args) -> int:
     cfg = _load(args, periods=args.periods)
     maker, kwargs, transport, extra = direct_link_factory, {}, "direct", {}
     if args.transport != "direct":
-        from hilbridge.busrun import bus_link_factory, make_bus_factory
+        from hilbridge.busrun import bus_summary, make_bus_factory
 
-        _, transport, extra = bus_link_factory(cfg, interface=args.transport, channel=args.channel,
-                                               out_dir=Path(args.out), embedded=True)
+        transport = args.transport
+        extra = bus_summary(cfg, interface=transport, channel=args.channel, embedded=True)
         maker, kwargs = make_bus_factory, {"interface": args.transport, "channel": args.channel,
                                            "out_dir": Path(args.out), "embedded": True}
     jobs = args.jobs if args.jobs is not None else min(3, os.cpu_count() or 1)
@@ -114,7 +113,6 @@ def cmd_ka_scan(args) -> int:
         s = run_experiment(cfg, Path(args.out) / f"ka_{scale:g}", laws=("nonadaptive", "adaptive"),
                            progress=stderr_progress, figures=False)
         a = s["runs"]["adaptive"]
-        c = {x["claim"].split(":")[0]: x for x in s["claims"]}
         rows.append((scale, a["p_hat_per_period"][0][0], a["p_hat_final"][0], a["rms_s_per_period"][-1],
                      all(x["passed"] for x in s["claims"])))
     print("| K_a scale | m_hat end of period 1 (kg) | m_hat final (kg) | last-period RMS s adaptive (rad/s) | claims hold |")

@@ -182,8 +182,6 @@ def _save_signals(out: Path, results: dict[str, RunResult]) -> None:
 
 def _run_all(cfg, robot, traj, laws, periods, progress, record, link_factory, factory_maker, maker_kwargs,
              jobs) -> None:
-    factory = link_factory or (factory_maker(cfg, robot, **(maker_kwargs or {})) if factory_maker else
-                               direct_link_factory(cfg, robot))
     if jobs > 1 and factory_maker is not None and len(laws) > 1:
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -201,6 +199,7 @@ def _run_all(cfg, robot, traj, laws, periods, progress, record, link_factory, fa
             if first_error is not None:
                 raise first_error
     else:
+        factory = link_factory or (factory_maker or direct_link_factory)(cfg, robot, **(maker_kwargs or {}))
         for law in laws:
             with factory(law, traj) as link:
                 record(law, run_law(cfg, robot, law, link, traj, periods=periods, progress=progress))

@@ -280,12 +280,24 @@ class CyclicExchange:
         if commands is not None:
             self.send_commands(commands.motor_torque_nm)
         sample = self.sync_and_collect()
+        self.raise_if_missing(sample)
+        return sample.measurements
+
+    def raise_if_missing(self, sample: CycleSample) -> None:
+        """The default miss policy: raise once a joint missed its TPDOs ``max_consecutive_misses``
+        cycles in a row (a single miss is the caller's to handle: the sample is marked stale).
+
+        Raises:
+            BusTimeoutError: naming the nodes, the cycle and the deadline.
+        """
         worst = [n for n, k in self.counters.consecutive_misses.items() if k >= self.max_consecutive_misses]
         if worst:
+            hint = ("; in realtime mode this means the cycle takes longer than the period on this machine "
+                    "(see 'hilbridge bench'): use lockstep or a longer period"
+                    if self.mode == ClockMode.REALTIME else "")
             raise BusTimeoutError(
                 f"nodes {worst}: TPDOs missing in {self.max_consecutive_misses} consecutive cycles "
-                f"(last at cycle {sample.cycle}, deadline {self.deadline_s * 1e3:.1f} ms)")
-        return sample.measurements
+                f"(last at cycle {sample.cycle}, deadline {self.deadline_s * 1e3:.1f} ms){hint}")
 
 
 def safe_commands(n_joints: int, command: int = Command.QUICK_STOP) -> tuple[np.ndarray, list[int]]:

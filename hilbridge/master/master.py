@@ -8,6 +8,7 @@ The bus is injected and is not shut down here: whoever built it owns it.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 from dataclasses import dataclass, field
@@ -120,32 +121,27 @@ class Master:
     # The cyclic phase receives on the calling thread (see ``MasterConfig.poll_cycle``): the first
     # cycle pauses the notifier thread; an error of a cycle and shutdown start it again (SDO, NMT
     # waits and anything the caller does after a failed cycle need it).
-    def _enter_cyclic(self) -> None:
-        if self.config.poll_cycle and not self.network.paused and self.network.running:
+    @contextlib.contextmanager
+    def _cyclic(self, *, enter: bool = True):
+        if enter and self.config.poll_cycle and not self.network.paused and self.network.running:
             self.network.pause_thread()
+        try:
+            yield
+        except BaseException:
+            self.network.resume_thread()
+            raise
 
     def sync_and_collect(self, deadline_s: float | None = None) -> CycleSample:
-        self._enter_cyclic()
-        try:
+        with self._cyclic():
             return self.cycle.sync_and_collect(deadline_s)
-        except BaseException:
-            self.network.resume_thread()
-            raise
 
     def send_commands(self, tau_m_nm, controlwords=None) -> None:
-        try:
+        with self._cyclic(enter=False):
             self.cycle.send_commands(tau_m_nm, controlwords)
-        except BaseException:
-            self.network.resume_thread()
-            raise
 
     def exchange(self, commands: DriveCommands | None) -> DriveMeasurements:
-        self._enter_cyclic()
-        try:
+        with self._cyclic():
             return self.cycle.exchange(commands)
-        except BaseException:
-            self.network.resume_thread()
-            raise
 
     # --- shutdown -------------------------------------------------------------------------------
     def shutdown(self, reason: str = "shutdown requested") -> str:
