@@ -15,11 +15,14 @@ from typing import Literal
 
 from hilbridge.configio import build, read_yaml
 from hilbridge.errors import ConfigError
+from hilbridge.resources import package_path
 
 Vec3 = tuple[float, float, float]
 
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
-DEFAULT_CONFIG = CONFIG_DIR / "lwr2.yaml"
+CONFIG_DIR: Path = package_path("hilbridge.configs")
+"""The bundled configs: the checkout's top-level ``configs/`` folder, shipped as the package
+``hilbridge.configs`` (see ``[tool.setuptools.package-dir]`` in pyproject.toml)."""
+DEFAULT_CONFIG: Path = CONFIG_DIR / "lwr2.yaml"
 
 DYNAMIC_PARAMETER_NAMES = ("m", "mc_x", "mc_y", "mc_z", "I_xx", "I_xy", "I_yy", "I_xz", "I_yz", "I_zz")
 """Pinocchio's order of the 10 inertial parameters of a body, about the joint frame origin."""
@@ -282,12 +285,15 @@ class HilConfig:
 
 
 def load_config(path: str | Path | None = None, **overrides: object) -> HilConfig:
-    """Load and validate a config file (default: ``configs/lwr2.yaml``).
+    """Load and validate a config file (default: the bundled ``configs/lwr2.yaml``).
 
+    A bare file name that is not in the current folder (``lwr7.yaml``) names a bundled config.
     ``overrides`` replace top-level sections after loading (used by tests and the CLI).
     Raises ConfigError naming the file and the key.
     """
     p = Path(path) if path is not None else DEFAULT_CONFIG
+    if p.parent == Path() and not p.exists() and (CONFIG_DIR / p).is_file():
+        p = CONFIG_DIR / p
     data = read_yaml(p)
     data = {**data, "source_path": str(p)}
     cfg = build(HilConfig, data, path=str(p))

@@ -16,9 +16,11 @@ import canopen
 from canopen.objectdictionary import ODArray, ODRecord, ODVariable, datatypes
 
 from hilbridge.errors import ProtocolError
+from hilbridge.resources import package_path
 
-#: The EDS of the hilbridge joint drive (shipped in the firmware_sim package).
-DEFAULT_EDS_PATH = Path(__file__).resolve().parents[2] / "firmware_sim" / "eds" / "hilbridge_joint.eds"
+#: The EDS of the hilbridge joint drive, package data of ``hilbridge.protocol`` (the master and the
+#: emulated drive read the same file).
+DEFAULT_EDS_PATH: Path = package_path("hilbridge.protocol", "eds", "hilbridge_joint.eds")
 
 
 @dataclass(frozen=True, slots=True)
