@@ -10,7 +10,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from hilbridge.errors import ProtocolError
 from hilbridge.protocol.constants import (
     DUMMY_BITS,
     OD_RPDO_COMM,
@@ -20,7 +19,7 @@ from hilbridge.protocol.constants import (
     PDO_COB_DISABLED,
     SdoAbort,
 )
-from hilbridge.protocol.pdo import MAX_PDO_BITS, MapEntry, PdoMapping
+from hilbridge.protocol.pdo import MAX_PDO_BITS, MapEntry, PdoCodec, PdoMapping, compile_codec
 
 from .objects import ObjectStore, Value
 
@@ -55,47 +54,40 @@ def mapping_of(store: ObjectStore, map_index: int) -> PdoMapping:
 
 @dataclass(frozen=True, slots=True)
 class RxPdo:
-    """An enabled RPDO, compiled: ``fields`` are (key, shift, mask, sign bit or 0) per mapped object."""
+    """An enabled RPDO, compiled with the shared PDO codec (:func:`hilbridge.protocol.pdo.compile_codec`)."""
 
     k: int
     cob_id: int
     transmission_type: int
     mapping: PdoMapping
-    byte_length: int
-    fields: tuple[tuple[tuple[int, int], int, int, int], ...]
+    codec: PdoCodec
+
+    @property
+    def byte_length(self) -> int:
+        return self.codec.byte_length
 
     def unpack(self, data: bytes) -> list[tuple[tuple[int, int], int]]:
-        """(key, raw value) per mapped object; as ``pdo.unpack`` (data already long enough)."""
-        acc = int.from_bytes(data, "little")
-        out = []
-        for key, shift, mask, sign in self.fields:
-            v = (acc >> shift) & mask
-            if sign and v & sign:
-                v -= sign << 1
-            out.append((key, v))
-        return out
+        """(key, raw value) per mapped object (``ProtocolError`` if ``data`` is too short)."""
+        return list(zip(self.codec.keys, self.codec.unpack(data)))
 
 
 @dataclass(frozen=True, slots=True)
 class TxPdo:
-    """An enabled TPDO, compiled: ``fields`` are (key, shift, mask, low, high) per mapped object."""
+    """An enabled TPDO, compiled with the shared PDO codec; sent every ``every``-th SYNC."""
 
     k: int
     cob_id: int
     every: int
     mapping: PdoMapping
-    byte_length: int
-    fields: tuple[tuple[tuple[int, int], int, int, int, int], ...]
+    codec: PdoCodec
+
+    @property
+    def byte_length(self) -> int:
+        return self.codec.byte_length
 
     def pack(self, values: dict) -> bytes:
-        """The payload from the current object values; as ``pdo.pack`` (range-checked)."""
-        acc = 0
-        for key, shift, mask, lo, hi in self.fields:
-            v = values[key]
-            if not lo <= v <= hi:
-                raise ProtocolError(f"value {v} does not fit 0x{key[0]:04X}:{key[1]:02X} ({mask.bit_length()} bits)")
-            acc |= (v & mask) << shift
-        return acc.to_bytes(self.byte_length, "little")
+        """The payload from the current object values (range-checked: ``ProtocolError``)."""
+        return self.codec.pack([values[key] for key in self.codec.keys])
 
 
 @dataclass(frozen=True, slots=True)
@@ -112,17 +104,6 @@ class CompiledPdos:
     tx: tuple[TxPdo, ...]
 
 
-def _fields(mapping: PdoMapping) -> list[tuple[tuple[int, int], int, int, int, int]]:
-    out, shift = [], 0
-    for e in mapping.entries:
-        if not e.is_dummy:
-            mask = (1 << e.bit_length) - 1
-            lo, hi = (-(1 << (e.bit_length - 1)), (1 << (e.bit_length - 1)) - 1) if e.signed else (0, mask)
-            out.append(((e.index, e.sub), shift, mask, lo, hi))
-        shift += e.bit_length
-    return out
-
-
 def compile_pdos(store: ObjectStore) -> CompiledPdos:
     """Compile the PDO parameters of ``store`` as they are now (see :class:`CompiledPdos`)."""
     version = store.pdo_version
@@ -134,9 +115,7 @@ def compile_pdos(store: ObjectStore) -> CompiledPdos:
             rx.append(None)
             continue
         m = mapping_of(store, OD_RPDO_MAP + k)
-        fields = tuple((key, shift, mask, (1 << (mask.bit_length() - 1)) if lo < 0 else 0)
-                       for key, shift, mask, lo, _ in _fields(m))
-        r = RxPdo(k, entry & 0x7FF, int(store.get(OD_RPDO_COMM + k, 2)), m, m.byte_length, fields)
+        r = RxPdo(k, entry & 0x7FF, int(store.get(OD_RPDO_COMM + k, 2)), m, compile_codec(m))
         rx.append(r)
         by_cob.setdefault(r.cob_id, r)
     tx = []
@@ -145,7 +124,7 @@ def compile_pdos(store: ObjectStore) -> CompiledPdos:
         if entry & PDO_COB_DISABLED:
             continue
         m = mapping_of(store, OD_TPDO_MAP + k)
-        tx.append(TxPdo(k, entry & 0x7FF, int(store.get(OD_TPDO_COMM + k, 2)), m, m.byte_length, tuple(_fields(m))))
+        tx.append(TxPdo(k, entry & 0x7FF, int(store.get(OD_TPDO_COMM + k, 2)), m, compile_codec(m)))
     return CompiledPdos(version, tuple(rx), by_cob, tuple(tx))
 
 

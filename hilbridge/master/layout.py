@@ -3,37 +3,58 @@
 Pure functions only (no I/O): the live cycle and the replay both decode through this module,
 which is what makes a replayed run equal to the live one.
 
-The layout per node comes from :func:`hilbridge.protocol.pdo.default_layout` (or any mapping
-``node_id -> NodePdos`` of the same shape). Measured objects are found by index in the TPDO
-mappings, so a remapped layout decodes without code changes as long as it carries the objects
-of :data:`MEASURED`. RPDOs that share a COB-ID (the contract's pair with dummy mapping) are
-built by OR-ing each node's packed half: the dummies of one node are the zero bits of the other.
+The layout per node comes from :func:`hilbridge.protocol.pdo.layout` (the config's ``bus.pdo``,
+default the signal table's default PDOs). Each mapped object is found in the signal table by
+(index, sub), so a remapped layout decodes without code changes; a TPDO object that is not in the
+table is an error here (the master would not know its unit). Every frame is (de)coded by the one
+compiled PDO codec (:func:`hilbridge.protocol.pdo.compile_si_codec`). RPDOs that share a COB-ID
+(pairs of joints with dummy mapping) are one merged mapping (:func:`hilbridge.protocol.pdo.merge`).
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from hilbridge.errors import ProtocolError
-from hilbridge.protocol import pdo, scaling
-from hilbridge.protocol.constants import OD_CONTROLWORD, OD_MOTOR_TORQUE_CMD, OD_STATUSWORD
+from hilbridge.protocol import pdo, signal_table
+from hilbridge.protocol.od import load_dictionary
 from hilbridge.protocol.pdo import NodePdos
+from hilbridge.protocol.signal_table import COMMANDED, MEASURED, CyclicSignal
 from hilbridge.signals import DriveMeasurements
-
-#: The measured signals of a joint, by object index, in the order of DriveMeasurements' fields.
-MEASURED: tuple[scaling.Signal, ...] = (
-    scaling.LINK_POSITION, scaling.MOTOR_POSITION, scaling.JOINT_TORQUE, scaling.JOINT_TORQUE_RATE,
-)
 
 #: statusword value used for a joint whose TPDO carrying it did not arrive
 STATUSWORD_MISSING = -1
 
+_MEASURED_ROW = {s.key: k for k, s in enumerate(MEASURED)}
+_COMMANDED_ROW = {s.key: k for k, s in enumerate(COMMANDED)}
+#: value of an integer field (statusword) that did not arrive, of a physical one: NaN
+_MISSING = tuple(STATUSWORD_MISSING if s.integer else math.nan for s in MEASURED)
 
-@dataclass(frozen=True, slots=True)
+
+@dataclass(frozen=True, slots=True, eq=False)
+class TpdoPlan:
+    """One expected TPDO: its joint, its SI codec and the measured-signal row of each field."""
+
+    cob_id: int
+    joint: int
+    codec: pdo.SiCodec
+    rows: tuple[int, ...]
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class RpdoPlan:
+    """One RPDO the master sends: the merged SI codec and (joint, command row) of each field."""
+
+    cob_id: int
+    codec: pdo.SiCodec
+    fields: tuple[tuple[int, int], ...]
+
+
+@dataclass(frozen=True, slots=True, eq=False)
 class CycleLayout:
     """The cyclic frames of a set of joints.
 
@@ -42,77 +63,66 @@ class CycleLayout:
         nodes: the PDO configuration of each node.
         tpdo_cobs: every TPDO COB-ID expected after each SYNC -> (joint index, mapping).
         rpdo_cobs: every RPDO COB-ID the master sends -> ((joint index, mapping), ...).
+        tpdos, rpdos: the compiled plans.
+        measured: names of the drive -> master signals the TPDOs carry (the others are None).
+        resolutions: per joint, the SI resolution of every mapped signal (rated ones resolved).
     """
 
     node_ids: tuple[int, ...]
     nodes: Mapping[int, NodePdos]
     tpdo_cobs: Mapping[int, tuple[int, pdo.PdoMapping]]
     rpdo_cobs: Mapping[int, tuple[tuple[int, pdo.PdoMapping], ...]]
-    _plan: dict = field(init=False, repr=False, compare=False)  # per-layout codec plans, built once
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "_plan", {})
+    tpdos: tuple[TpdoPlan, ...]
+    rpdos: tuple[RpdoPlan, ...]
+    measured: tuple[str, ...]
+    resolutions: tuple[Mapping[str, float | None], ...]
 
     @property
     def n_joints(self) -> int:
         return len(self.node_ids)
 
-
-def _fields(mapping: pdo.PdoMapping) -> list[tuple[pdo.MapEntry, int, int, int, int]]:
-    """(entry, shift, mask, low, high) of each non-dummy entry: the bit positions of pdo.pack/unpack."""
-    out, shift = [], 0
-    for e in mapping.entries:
-        if not e.is_dummy:
-            mask = (1 << e.bit_length) - 1
-            lo, hi = (-(1 << (e.bit_length - 1)), (1 << (e.bit_length - 1)) - 1) if e.signed else (0, mask)
-            out.append((e, shift, mask, lo, hi))
-        shift += e.bit_length
-    return out
+    def rated_objects(self) -> dict[int, tuple[tuple[int, int], ...]]:
+        """Per node, the rated objects (e.g. 0x6075) its mapped signals are scaled by."""
+        out: dict[int, tuple[tuple[int, int], ...]] = {}
+        for n, cfg in self.nodes.items():
+            keys = {signal_table.BY_KEY[e.key].rated_by for p in cfg.tpdos + cfg.rpdos for e in p.mapping.objects
+                    if e.key in signal_table.BY_KEY}
+            out[n] = tuple(sorted(k for k in keys if k is not None))
+        return out
 
 
-def _tpdo_plan(layout: CycleLayout) -> tuple:
-    """Per TPDO COB-ID: (cob, joint, byte length, ((row or -1 for statusword, shift, mask, sign, signal), ...))."""
-    plan = layout._plan.get("tpdo")
-    if plan is None:
-        items = []
-        for cob, (j, mapping) in layout.tpdo_cobs.items():
-            fields = []
-            for e, shift, mask, lo, _ in _fields(mapping):
-                k = _BY_INDEX.get(e.index)
-                sign = (mask + 1) >> 1 if lo < 0 else 0
-                if k is not None:
-                    fields.append((k, shift, mask, sign, MEASURED[k]))
-                elif e.index == OD_STATUSWORD:
-                    fields.append((-1, shift, mask, sign, None))
-            items.append((cob, j, mapping.byte_length, tuple(fields)))
-        plan = layout._plan["tpdo"] = tuple(items)
-    return plan
+def _signal(key: tuple[int, int], cob: int) -> CyclicSignal:
+    s = signal_table.BY_KEY.get(key)
+    if s is None:
+        raise ProtocolError(f"PDO 0x{cob:03X} maps 0x{key[0]:04X}:{key[1]:02X}, which is not a signal of the "
+                            f"signal table (hilbridge.protocol.signal_table): the master cannot scale it")
+    return s
 
 
-def _rpdo_plan(layout: CycleLayout) -> tuple:
-    """Per RPDO COB-ID: (cob, byte length, ((joint, is torque, shift, mask, low, high), ...), error or None)."""
-    plan = layout._plan.get("rpdo")
-    if plan is None:
-        items = []
-        for cob, parts in layout.rpdo_cobs.items():
-            fields, length, error = [], 0, None
-            for j, mapping in parts:
-                for e, shift, mask, lo, hi in _fields(mapping):
-                    if e.index not in (OD_MOTOR_TORQUE_CMD, OD_CONTROLWORD):
-                        error = error or f"RPDO 0x{cob:03X} maps 0x{e.index:04X}, the master fills only torque and controlword"
-                    fields.append((j, e.index == OD_MOTOR_TORQUE_CMD, shift, mask, lo, hi, e))
-                length = max(length, mapping.byte_length)
-            items.append((cob, length, tuple(fields), error))
-        plan = layout._plan["rpdo"] = tuple(items)
-    return plan
+def _resolution(s: CyclicSignal, node: int, rated: Mapping[tuple[int, tuple[int, int]], float] | None) -> float | None:
+    if s.integer:
+        return None
+    if s.rated_by is None:
+        return s.resolution
+    value = rated.get((node, s.rated_by)) if rated is not None else None
+    if value is None:  # not read from the drive: the EDS default of the drive type
+        o = load_dictionary(node).get(*s.rated_by)
+        value = float(o.default) if o is not None and isinstance(o.default, int) else None
+    return s.resolution_for(value)
 
 
-def make_layout(node_ids: Sequence[int], nodes: Mapping[int, NodePdos] | None = None) -> CycleLayout:
-    """The cycle layout of ``node_ids`` (default: the contract's default PDO layout)."""
+def make_layout(node_ids: Sequence[int], nodes: Mapping[int, NodePdos] | None = None, *,
+                rated: Mapping[tuple[int, tuple[int, int]], float] | None = None) -> CycleLayout:
+    """The cycle layout of ``node_ids`` (default: the default PDO layout).
+
+    ``rated`` gives, per (node, rated object), the value read from the drive (e.g. 0x6075 motor
+    rated current in mA) for signals scaled per mille of it; missing ones come from the EDS.
+    """
     ids = tuple(node_ids)
-    nodes = dict(nodes) if nodes is not None else dict(pdo.default_layout(ids))
+    nodes = dict(nodes) if nodes is not None else pdo.default_layout(ids)
     tpdo: dict[int, tuple[int, pdo.PdoMapping]] = {}
     rpdo: dict[int, list[tuple[int, pdo.PdoMapping]]] = {}
+    res: list[dict[str, float | None]] = [{} for _ in ids]
     for j, n in enumerate(ids):
         if n not in nodes:
             raise ProtocolError(f"layout has no PDOs for node {n}")
@@ -124,12 +134,38 @@ def make_layout(node_ids: Sequence[int], nodes: Mapping[int, NodePdos] | None = 
         for r in nodes[n].rpdos:
             if r.enabled:
                 rpdo.setdefault(r.cob_id, []).append((j, r.mapping))
-    found = {e.index for _, m in tpdo.values() for e in m.objects}
-    missing = [s.name for s in MEASURED if s.index not in found] + (
-        [] if OD_STATUSWORD in found else ["statusword"])
+    tplans = []
+    carried: set[str] = set()
+    for cob, (j, m) in tpdo.items():
+        sigs = [_signal(e.key, cob) for e in m.objects]
+        wrong = [s.name for s in sigs if s.direction is not signal_table.Direction.DRIVE_TO_MASTER]
+        if wrong:
+            raise ProtocolError(f"TPDO 0x{cob:03X} maps {wrong}, which go master -> drive")
+        for s in sigs:
+            res[j][s.name] = _resolution(s, ids[j], rated)
+        codec = pdo.compile_si_codec(m, tuple(s.name for s in sigs), tuple(res[j][s.name] for s in sigs))
+        tplans.append(TpdoPlan(cob, j, codec, tuple(_MEASURED_ROW[s.key] for s in sigs)))
+        carried |= {s.name for s in sigs}
+    missing = [s.name for s in MEASURED if s.needed and s.name not in carried]
     if missing:
         raise ProtocolError(f"TPDOs do not carry {missing}")
-    return CycleLayout(ids, nodes, tpdo, {c: tuple(v) for c, v in rpdo.items()})
+    rplans = []
+    for cob, parts in rpdo.items():
+        merged, where = pdo.merge([m for _, m in parts])
+        fields, names, resolutions = [], [], []
+        for p, pos in where:
+            j, m = parts[p]
+            s = _signal(m.objects[pos].key, cob)
+            if s.direction is not signal_table.Direction.MASTER_TO_DRIVE:
+                raise ProtocolError(f"RPDO 0x{cob:03X} maps {s.name}, which goes drive -> master")
+            fields.append((j, _COMMANDED_ROW[s.key]))
+            names.append(s.name)
+            resolutions.append(_resolution(s, ids[j], rated))
+        codec = pdo.compile_si_codec(merged, tuple(names), tuple(resolutions))
+        rplans.append(RpdoPlan(cob, codec, tuple(fields)))
+    measured = tuple(s.name for s in MEASURED if s.name in carried)
+    return CycleLayout(ids, nodes, tpdo, {c: tuple(v) for c, v in rpdo.items()}, tuple(tplans), tuple(rplans),
+                       measured, tuple(res))
 
 
 @dataclass(frozen=True, slots=True)
@@ -140,9 +176,6 @@ class DecodedCycle:
     fresh: np.ndarray  # bool per joint: every TPDO of the joint arrived
 
 
-_BY_INDEX = {s.index: k for k, s in enumerate(MEASURED)}
-
-
 def decode_tpdos(layout: CycleLayout, frames: Mapping[int, bytes]) -> DecodedCycle:
     """Measurements (SI, link side) from the TPDO payloads of one SYNC, keyed by COB-ID.
 
@@ -150,31 +183,24 @@ def decode_tpdos(layout: CycleLayout, frames: Mapping[int, bytes]) -> DecodedCyc
     ``fresh[j] = False``; a missing statusword is :data:`STATUSWORD_MISSING`.
     """
     n = layout.n_joints
-    nan = math.nan
-    values = [[nan] * n for _ in MEASURED]
-    status = [STATUSWORD_MISSING] * n
+    values = [[m] * n for m in _MISSING]
     fresh = [True] * n
-    for cob, j, length, fields in _tpdo_plan(layout):
-        data = frames.get(cob)
+    for plan in layout.tpdos:
+        data = frames.get(plan.cob_id)
         if data is None:
-            fresh[j] = False
+            fresh[plan.joint] = False
             continue
-        if len(data) < length:
-            raise ProtocolError(f"PDO has {len(data)} bytes, mapping needs {length}")
-        acc = int.from_bytes(data, "little")
-        for k, shift, mask, sign, signal in fields:  # pdo.unpack + Signal.decode, precomputed
-            r = (acc >> shift) & mask
-            if sign and r & sign:
-                r -= sign << 1
-            if k < 0:
-                status[j] = r
-            else:
-                if not signal.raw_min <= r <= signal.raw_max:
-                    signal.decode(r)  # raises the ProtocolError
-                values[k][j] = r * signal.resolution
-    vals = np.array(values, dtype=float)
-    meas = DriveMeasurements(vals[0], vals[1], vals[2], vals[3], np.array(status, dtype=np.int64))
-    return DecodedCycle(meas, np.array(fresh, dtype=bool))
+        j = plan.joint
+        for row, v in zip(plan.rows, plan.codec.decode(data)):
+            values[row][j] = v
+    out = {}
+    for name in layout.measured:
+        k = _ROW_BY_NAME[name]
+        out[name] = np.array(values[k], dtype=np.int64 if MEASURED[k].integer else float)
+    return DecodedCycle(DriveMeasurements(**out), np.array(fresh, dtype=bool))
+
+
+_ROW_BY_NAME = {s.name: k for k, s in enumerate(MEASURED)}
 
 
 @dataclass(frozen=True, slots=True)
@@ -190,19 +216,18 @@ def encode_rpdos(layout: CycleLayout, tau_m_nm: Sequence[float], controlwords: S
     n = layout.n_joints
     if len(tau_m_nm) != n or len(controlwords) != n:
         raise ProtocolError(f"{n} joints, got {len(tau_m_nm)} torques and {len(controlwords)} controlwords")
-    scaled = [scaling.MOTOR_TORQUE.encode(float(t)) for t in tau_m_nm]
+    given = {"motor_torque_nm": tau_m_nm, "controlword": controlwords}
+    rows = [given[s.name] for s in COMMANDED]  # a new command signal of the table fails here, by name
     out: dict[int, bytes] = {}
-    for cob, length, fields, error in _rpdo_plan(layout):
-        if error is not None:
-            raise ProtocolError(error)
-        acc = 0
-        for j, is_torque, shift, mask, lo, hi, e in fields:  # pdo.pack, precomputed
-            v = scaled[j].raw if is_torque else int(controlwords[j])
-            if not lo <= v <= hi:
-                raise ProtocolError(f"value {v} does not fit 0x{e.index:04X}:{e.sub:02X} ({e.bit_length} bits)")
-            acc |= (v & mask) << shift
-        out[cob] = acc.to_bytes(length, "little")
-    return EncodedCommands(out, np.array([s.saturated for s in scaled], dtype=bool))
+    saturated = [False] * n
+    for plan in layout.rpdos:
+        data, sat = plan.codec.encode([rows[row][j] for j, row in plan.fields])
+        out[plan.cob_id] = data
+        if sat:
+            for k, (j, _) in enumerate(plan.fields):
+                if sat >> k & 1:
+                    saturated[j] = True
+    return EncodedCommands(out, np.array(saturated, dtype=bool))
 
 
 @dataclass(frozen=True, slots=True)
@@ -216,16 +241,15 @@ class DecodedCommands:
 def decode_rpdos(layout: CycleLayout, frames: Mapping[int, bytes]) -> DecodedCommands:
     """Inverse of :func:`encode_rpdos` (used by the replay)."""
     n = layout.n_joints
-    tau = np.full(n, np.nan)
-    cw = np.full(n, -1, dtype=np.int64)
-    for cob, parts in layout.rpdo_cobs.items():
-        data = frames.get(cob)
+    rows: list[list] = [[-1 if s.integer else math.nan] * n for s in COMMANDED]
+    for plan in layout.rpdos:
+        data = frames.get(plan.cob_id)
         if data is None:
             continue
-        for j, mapping in parts:
-            for e, r in zip(mapping.objects, pdo.unpack(mapping, data)):
-                if e.index == OD_MOTOR_TORQUE_CMD:
-                    tau[j] = scaling.MOTOR_TORQUE.decode(r)
-                elif e.index == OD_CONTROLWORD:
-                    cw[j] = r
-    return DecodedCommands(tau, cw)
+        for (j, row), v in zip(plan.fields, plan.codec.decode(data)):
+            rows[row][j] = v
+    k_tau, k_cw = _COMMAND_ROW_BY_NAME["motor_torque_nm"], _COMMAND_ROW_BY_NAME["controlword"]
+    return DecodedCommands(np.array(rows[k_tau], dtype=float), np.array(rows[k_cw], dtype=np.int64))
+
+
+_COMMAND_ROW_BY_NAME = {s.name: k for k, s in enumerate(COMMANDED)}

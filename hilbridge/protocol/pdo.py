@@ -1,30 +1,28 @@
-"""PDO mappings: bit packing of mapped objects, validation, and the default hilbridge layout.
+"""PDO mappings, the one PDO codec, and PDO layouts built from the signal table.
 
 CiA 301 packs mapped objects LSB first, in mapping order, into the PDO payload; the payload is
 ``ceil(total_bits / 8)`` bytes. A mapping entry's raw 32-bit value is ``index << 16 | sub << 8 |
 bit_length``. Dummy entries (index 0x0002..0x0007, the data type index) reserve space that the
 receiver skips; this is how two drives share one RPDO.
+
+The codec (:func:`compile_codec`) is compiled once per mapping and used by both sides: the master
+packs and unpacks SI values through it (:func:`compile_si_codec`), the emulated drive raw object
+values. It is generated Python code (one expression of shifts and masks per mapping, in the way
+``collections.namedtuple`` generated its classes), because a per-field loop in Python costs
+several times more per frame; the generated source is kept on the codec (``source``) for
+reading and for error reports.
 """
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
-from hilbridge.errors import ProtocolError
-from hilbridge.protocol.constants import (
-    DUMMY_BITS,
-    DUMMY_SIGNED,
-    OD_CONTROLWORD,
-    OD_JOINT_TORQUE,
-    OD_JOINT_TORQUE_RATE,
-    OD_LINK_POSITION,
-    OD_MOTOR_POSITION,
-    OD_MOTOR_TORQUE_CMD,
-    OD_STATUSWORD,
-    PDO_COB_NO_RTR,
-    FunctionCode,
-)
+from hilbridge.errors import NonFiniteSignalError, ProtocolError
+from hilbridge.protocol import signal_table
+from hilbridge.protocol.constants import DUMMY_BITS, DUMMY_SIGNED, PDO_COB_NO_RTR, FunctionCode
+from hilbridge.protocol.signal_table import CyclicSignal, Direction
 
 MAX_PDO_BITS = 64
 
@@ -42,6 +40,10 @@ class MapEntry:
     def is_dummy(self) -> bool:
         return self.index in DUMMY_BITS
 
+    @property
+    def key(self) -> tuple[int, int]:
+        return (self.index, self.sub)
+
     def to_raw(self) -> int:
         """The 32-bit value of the mapping parameter sub-entry (0x16xx/0x1Axx sub 1..8)."""
         return (self.index << 16) | (self.sub << 8) | self.bit_length
@@ -53,6 +55,11 @@ class MapEntry:
         if signed is None:
             signed = DUMMY_SIGNED.get(index, False)
         return cls(index, sub, bits, signed)
+
+    @classmethod
+    def of(cls, signal: CyclicSignal) -> MapEntry:
+        """The entry that maps a signal of the table."""
+        return cls(signal.index, signal.sub, signal.bits, signal.data_type.signed)
 
 
 def dummy(index: int) -> MapEntry:
@@ -80,6 +87,10 @@ class PdoMapping:
     def objects(self) -> tuple[MapEntry, ...]:
         """The non-dummy entries, in order."""
         return tuple(e for e in self.entries if not e.is_dummy)
+
+    @classmethod
+    def of(cls, signals: Sequence[CyclicSignal]) -> PdoMapping:
+        return cls(tuple(MapEntry.of(s) for s in signals))
 
 
 def validate(
@@ -110,27 +121,89 @@ def validate(
         raise ProtocolError(f"mapping is {mapping.bit_length} bits, a PDO holds at most {max_bits}")
 
 
-def _range(e: MapEntry) -> tuple[int, int]:
-    if e.signed:
-        return -(1 << (e.bit_length - 1)), (1 << (e.bit_length - 1)) - 1
-    return 0, (1 << e.bit_length) - 1
+# ---------------------------------------------------------------- the codec
+@dataclass(frozen=True, slots=True, eq=False)
+class PdoCodec:
+    """The compiled (de)coder of one mapping: raw integers of the non-dummy entries <-> payload.
+
+    Attributes:
+        mapping: what it was compiled from.
+        keys: (index, sub) of each non-dummy entry, in order (the order of ``pack``/``unpack``).
+        byte_length: payload length; ``unpack`` refuses shorter data, ignores extra bytes (CiA 301).
+        pack: ``pack(values) -> bytes``; each value range-checked (``ProtocolError``).
+        unpack: ``unpack(data) -> tuple[int, ...]``.
+        source: the generated code.
+    """
+
+    mapping: PdoMapping
+    keys: tuple[tuple[int, int], ...]
+    byte_length: int
+    pack: Callable[[Sequence[int]], bytes]
+    unpack: Callable[[bytes], tuple[int, ...]]
+    source: str = field(repr=False)
+
+
+def _layout(mapping: PdoMapping) -> list[tuple[MapEntry, int]]:
+    """(entry, bit offset) of each non-dummy entry."""
+    out, shift = [], 0
+    for e in mapping.entries:
+        if not e.is_dummy:
+            out.append((e, shift))
+        shift += e.bit_length
+    return out
+
+
+def _extract(e: MapEntry, shift: int) -> str:
+    mask = (1 << e.bit_length) - 1
+    x = f"(a >> {shift}) & {mask:#x}" if shift else f"a & {mask:#x}"
+    if e.signed:  # two's complement sign extension without a branch
+        half = 1 << (e.bit_length - 1)
+        return f"((({x}) ^ {half:#x}) - {half:#x})"
+    return f"({x})"
+
+
+def _range_error(mapping: PdoMapping, position: int, value: object) -> ProtocolError:
+    e = mapping.objects[position]
+    return ProtocolError(f"value {value} does not fit 0x{e.index:04X}:{e.sub:02X} ({e.bit_length} bits)")
+
+
+def _compile(source: str, name: str, namespace: dict) -> Callable:
+    exec(compile(source, f"<pdo codec {name}>", "exec"), namespace)  # noqa: S102 - our own generated code
+    return namespace[name]
+
+
+@functools.lru_cache(maxsize=4096)
+def compile_codec(mapping: PdoMapping) -> PdoCodec:
+    """The codec of ``mapping`` (cached: a mapping is compiled once per process)."""
+    fields = _layout(mapping)
+    n, length = len(fields), mapping.byte_length
+    lines = ["def unpack(data):",
+             f"    if len(data) < {length}:",
+             f"        raise ProtocolError(f'PDO has {{len(data)}} bytes, mapping needs {length}')",
+             "    a = int.from_bytes(data, 'little')",
+             f"    return ({''.join(_extract(e, s) + ', ' for e, s in fields)})",
+             "",
+             "def pack(values):",
+             f"    if len(values) != {n}:",
+             f"        raise ProtocolError(f'mapping has {n} objects, got {{len(values)}} values')"]
+    terms = []
+    for k, (e, shift) in enumerate(fields):
+        lo, hi = (-(1 << (e.bit_length - 1)), (1 << (e.bit_length - 1)) - 1) if e.signed else (0, (1 << e.bit_length) - 1)
+        lines += [f"    v{k} = int(values[{k}])",
+                  f"    if not {lo} <= v{k} <= {hi}:",
+                  f"        raise range_error(mapping, {k}, v{k})"]
+        masked = f"(v{k} & {(1 << e.bit_length) - 1:#x})"
+        terms.append(f"({masked} << {shift})" if shift else masked)
+    lines.append(f"    return ({' | '.join(terms) or '0'}).to_bytes({length}, 'little')")
+    source = "\n".join(lines) + "\n"
+    ns = {"ProtocolError": ProtocolError, "range_error": _range_error, "mapping": mapping}
+    unpack = _compile(source, "unpack", ns)
+    return PdoCodec(mapping, tuple(e.key for e, _ in fields), length, ns["pack"], unpack, source)
 
 
 def pack(mapping: PdoMapping, values: Sequence[int]) -> bytes:
     """Payload for ``values`` (one per non-dummy entry, raw integers); dummies are zero-filled."""
-    objs = mapping.objects
-    if len(values) != len(objs):
-        raise ProtocolError(f"mapping has {len(objs)} objects, got {len(values)} values")
-    acc, shift, it = 0, 0, iter(values)
-    for e in mapping.entries:
-        if not e.is_dummy:
-            v = int(next(it))
-            lo, hi = _range(e)
-            if not lo <= v <= hi:
-                raise ProtocolError(f"value {v} does not fit 0x{e.index:04X}:{e.sub:02X} ({e.bit_length} bits)")
-            acc |= (v & ((1 << e.bit_length) - 1)) << shift
-        shift += e.bit_length
-    return acc.to_bytes(mapping.byte_length, "little")
+    return compile_codec(mapping).pack(values)
 
 
 def unpack(mapping: PdoMapping, data: bytes) -> tuple[int, ...]:
@@ -139,39 +212,103 @@ def unpack(mapping: PdoMapping, data: bytes) -> tuple[int, ...]:
     CiA 301 requires a received PDO to be at least as long as its mapping; longer is tolerated
     (the extra bytes are ignored), as the standard allows.
     """
-    if len(data) < mapping.byte_length:
-        raise ProtocolError(f"PDO has {len(data)} bytes, mapping needs {mapping.byte_length}")
-    acc, shift, out = int.from_bytes(data, "little"), 0, []
-    for e in mapping.entries:
-        if not e.is_dummy:
-            v = (acc >> shift) & ((1 << e.bit_length) - 1)
-            if e.signed and v >> (e.bit_length - 1):
-                v -= 1 << e.bit_length
-            out.append(v)
-        shift += e.bit_length
-    return tuple(out)
+    return compile_codec(mapping).unpack(data)
 
 
-# ---------------------------------------------------------------- the default layout
-TPDO1_MAPPING = PdoMapping((
-    MapEntry(OD_LINK_POSITION, 0, 24, True),
-    MapEntry(OD_MOTOR_POSITION, 0, 24, True),
-    MapEntry(OD_JOINT_TORQUE, 0, 16, True),
-))
-TPDO2_MAPPING = PdoMapping((
-    MapEntry(OD_JOINT_TORQUE_RATE, 0, 16, True),
-    MapEntry(OD_STATUSWORD, 0, 16, False),
-))
-_TAU = MapEntry(OD_MOTOR_TORQUE_CMD, 0, 16, True)
-_CW = MapEntry(OD_CONTROLWORD, 0, 16, False)
-#: First node of a pair: its own torque and controlword, then the partner's as dummies.
-RPDO_PAIR_FIRST = PdoMapping((_TAU, _CW, dummy(0x0003), dummy(0x0006)))
-#: Second node of a pair: skips the first node's half.
-RPDO_PAIR_SECOND = PdoMapping((dummy(0x0003), dummy(0x0006), _TAU, _CW))
-#: An odd last joint: a 4-byte RPDO of its own.
-RPDO_SINGLE = PdoMapping((_TAU, _CW))
+@dataclass(frozen=True, slots=True, eq=False)
+class SiCodec:
+    """A codec of SI values: one resolution per non-dummy entry (None: an integer passed through).
+
+    ``decode(data) -> tuple`` (floats, ints for integer fields); ``encode(values) -> (bytes,
+    saturated)`` rounds to nearest, saturates to the raw range and sets bit k of ``saturated``
+    for field k that had to be clipped; NaN or inf raise ``NonFiniteSignalError`` with the name.
+    """
+
+    codec: PdoCodec
+    names: tuple[str, ...]
+    resolutions: tuple[float | None, ...]
+    decode: Callable[[bytes], tuple[float | int, ...]]
+    encode: Callable[[Sequence[float]], tuple[bytes, int]]
+    source: str = field(repr=False)
 
 
+@functools.lru_cache(maxsize=4096)
+def compile_si_codec(mapping: PdoMapping, names: tuple[str, ...], resolutions: tuple[float | None, ...]) -> SiCodec:
+    """The SI codec of ``mapping``; ``names`` and ``resolutions`` per non-dummy entry."""
+    fields = _layout(mapping)
+    if not len(names) == len(resolutions) == len(fields):
+        raise ProtocolError(f"mapping has {len(fields)} objects, got {len(names)} names and {len(resolutions)} resolutions")
+    length = mapping.byte_length
+    dec = []
+    for (e, s), r in zip(fields, resolutions):
+        dec.append(_extract(e, s) if r is None else f"{_extract(e, s)} * {r!r}")
+    lines = ["def decode(data):",
+             f"    if len(data) < {length}:",
+             f"        raise ProtocolError(f'PDO has {{len(data)}} bytes, mapping needs {length}')",
+             "    a = int.from_bytes(data, 'little')",
+             f"    return ({''.join(d + ', ' for d in dec)})",
+             "",
+             "def encode(values):",
+             f"    if len(values) != {len(fields)}:",
+             f"        raise ProtocolError(f'mapping has {len(fields)} objects, got {{len(values)}} values')",
+             "    sat = 0"]
+    terms = []
+    for k, ((e, shift), r) in enumerate(zip(fields, resolutions)):
+        lo, hi = (-(1 << (e.bit_length - 1)), (1 << (e.bit_length - 1)) - 1) if e.signed else (0, (1 << e.bit_length) - 1)
+        if r is None:  # a bit field: exact, never clipped
+            lines += [f"    v{k} = int(values[{k}])",
+                      f"    if not {lo} <= v{k} <= {hi}:",
+                      f"        raise range_error(mapping, {k}, v{k})"]
+        else:  # as scaling.to_raw: round(value / resolution), saturate with a flag
+            lines += [f"    x = values[{k}]",
+                      "    try:",
+                      f"        v{k} = round(x / {r!r})",
+                      "    except (ValueError, OverflowError):",
+                      f"        raise NonFiniteSignalError({names[k]!r}, x) from None",
+                      f"    if v{k} > {hi}:",
+                      f"        v{k} = {hi}; sat |= {1 << k}",
+                      f"    elif v{k} < {lo}:",
+                      f"        v{k} = {lo}; sat |= {1 << k}"]
+        masked = f"(v{k} & {(1 << e.bit_length) - 1:#x})"
+        terms.append(f"({masked} << {shift})" if shift else masked)
+    lines.append(f"    return ({' | '.join(terms) or '0'}).to_bytes({length}, 'little'), sat")
+    source = "\n".join(lines) + "\n"
+    ns = {"ProtocolError": ProtocolError, "NonFiniteSignalError": NonFiniteSignalError,
+          "range_error": _range_error, "mapping": mapping}
+    decode = _compile(source, "decode", ns)
+    return SiCodec(compile_codec(mapping), names, resolutions, decode, ns["encode"], source)
+
+
+def merge(mappings: Sequence[PdoMapping]) -> tuple[PdoMapping, tuple[tuple[int, int], ...]]:
+    """One mapping for a PDO that several nodes share, each mapping its part and dummies elsewhere.
+
+    Returns the merged mapping (every node's objects at their bit offsets, dummy-free gaps as
+    dummies) and, per non-dummy entry of it, (part, position of the object in that part's
+    ``objects``). Overlapping objects are a ``ProtocolError``: two nodes would write one field.
+    """
+    placed: list[tuple[int, MapEntry, int, int]] = []  # (offset, entry, part, position)
+    for p, m in enumerate(mappings):
+        for pos, (e, shift) in enumerate(_layout(m)):
+            placed.append((shift, e, p, pos))
+    placed.sort(key=lambda t: t[0])
+    entries: list[MapEntry] = []
+    where: list[tuple[int, int]] = []
+    at = 0
+    for shift, e, p, pos in placed:
+        if shift < at:
+            raise ProtocolError(f"shared PDO: 0x{e.index:04X}:{e.sub:02X} of part {p} overlaps another node's object")
+        while at < shift:  # fill the gap with the widest dummies that fit (unsigned)
+            gap = shift - at
+            d = dummy(0x0007 if gap >= 32 and at % 32 == 0 else 0x0006 if gap >= 16 else 0x0005)
+            entries.append(d)
+            at += d.bit_length
+        entries.append(e)
+        where.append((p, pos))
+        at = shift + e.bit_length
+    return PdoMapping(tuple(entries)), tuple(where)
+
+
+# ---------------------------------------------------------------- layouts
 @dataclass(frozen=True, slots=True)
 class PdoConfig:
     """Communication and mapping parameters of one PDO (node's view).
@@ -203,26 +340,84 @@ class NodePdos:
     rpdos: tuple[PdoConfig, ...]
 
 
-def default_layout(node_ids: Sequence[int]) -> Mapping[int, NodePdos]:
-    """The contract's default layout for the given drives, keyed by node id.
+_TPDO_COBS = (FunctionCode.TPDO1, FunctionCode.TPDO2, FunctionCode.TPDO3, FunctionCode.TPDO4)
 
-    Nodes are paired in the order given: (ids[0], ids[1]), (ids[2], ids[3]), ...; each pair
-    shares RPDO COB-ID 0x200 + (first node of the pair); an odd last node gets RPDO_SINGLE.
+#: The RPDO part of one node in the default layout: the table's default RPDO signals.
+RPDO_SINGLE = PdoMapping.of(signal_table.default_pdo_signals(Direction.MASTER_TO_DRIVE)[0])
+#: First node of a pair: its own part, then the partner's as dummies of the same widths.
+RPDO_PAIR_FIRST = PdoMapping(RPDO_SINGLE.entries + tuple(
+    dummy(0x0003 if e.signed else 0x0006) if e.bit_length == 16 else dummy(0x0002 if e.signed else 0x0005)
+    for e in RPDO_SINGLE.entries))
+#: Second node of a pair: skips the first node's part.
+RPDO_PAIR_SECOND = PdoMapping(RPDO_PAIR_FIRST.entries[len(RPDO_SINGLE.entries):] + RPDO_SINGLE.entries)
+#: The default TPDO mappings, from the table.
+DEFAULT_TPDO_SIGNALS: tuple[tuple[str, ...], ...] = tuple(
+    tuple(s.name for s in pdo) for pdo in signal_table.default_pdo_signals(Direction.DRIVE_TO_MASTER))
+
+
+def tpdo_mapping(names: Sequence[str]) -> PdoMapping:
+    """The TPDO mapping of the named drive -> master signals, validated (<= 64 bits, distinct)."""
+    signals = [signal_table.get(n) for n in names]
+    wrong = [s.name for s in signals if s.direction is not Direction.DRIVE_TO_MASTER]
+    if wrong:
+        raise ProtocolError(f"{wrong} are master -> drive signals, a TPDO carries drive -> master ones")
+    if not signals:
+        raise ProtocolError("a TPDO must map at least one signal")
+    m = PdoMapping.of(signals)
+    validate(m)
+    return m
+
+
+def layout(node_ids: Sequence[int], tpdos: Mapping[int, Sequence[Sequence[str]]] | None = None, *,
+           shared_rpdo: bool = True) -> dict[int, NodePdos]:
+    """The PDO layout of ``node_ids`` (joint order), keyed by node id.
+
+    Args:
+        tpdos: per node, the signal names of each TPDO (at most 4, TPDO1 first); a node not in it
+            (or None) gets the table's default TPDOs. Every signal the controller needs must be
+            carried, each once.
+        shared_rpdo: pairs of joints in the order given, (ids[0], ids[1]), ..., share one 8-byte
+            RPDO on COB-ID 0x200 + (first node of the pair) by dummy mapping (an odd last joint
+            gets a 4-byte RPDO of its own); False: one RPDO per joint on 0x200 + node id.
     """
     ids = list(node_ids)
     if len(set(ids)) != len(ids):
         raise ProtocolError(f"duplicate node ids in {ids}")
+    tpdos = tpdos or {}
+    unknown = sorted(set(tpdos) - set(ids))
+    if unknown:
+        raise ProtocolError(f"TPDOs given for nodes {unknown}, which are not among the joints' nodes {ids}")
+    needed = [s.name for s in signal_table.MEASURED if s.needed]
     out: dict[int, NodePdos] = {}
     for k, n in enumerate(ids):
-        tpdos = (
-            PdoConfig(FunctionCode.TPDO1 + n, TPDO1_MAPPING),
-            PdoConfig(FunctionCode.TPDO2 + n, TPDO2_MAPPING),
-        )
-        if k % 2 == 0 and k + 1 < len(ids):
+        names = tpdos.get(n, DEFAULT_TPDO_SIGNALS)
+        if len(names) > len(_TPDO_COBS):
+            raise ProtocolError(f"node {n}: {len(names)} TPDOs, a drive has at most {len(_TPDO_COBS)}")
+        flat = [x for pdo in names for x in pdo]
+        twice = sorted({x for x in flat if flat.count(x) > 1})
+        if twice:
+            raise ProtocolError(f"node {n}: {twice} mapped more than once")
+        missing = [x for x in needed if x not in flat]
+        if missing:
+            raise ProtocolError(f"node {n}: the TPDOs do not carry {missing}, which the controller needs")
+        tp = tuple(PdoConfig(_TPDO_COBS[i] + n, tpdo_mapping(p)) for i, p in enumerate(names))
+        if not shared_rpdo:
+            rpdo = PdoConfig(FunctionCode.RPDO1 + n, RPDO_SINGLE)
+        elif k % 2 == 0 and k + 1 < len(ids):
             rpdo = PdoConfig(FunctionCode.RPDO1 + n, RPDO_PAIR_FIRST)
         elif k % 2 == 1:
             rpdo = PdoConfig(FunctionCode.RPDO1 + ids[k - 1], RPDO_PAIR_SECOND)
         else:
             rpdo = PdoConfig(FunctionCode.RPDO1 + n, RPDO_SINGLE)
-        out[n] = NodePdos(n, tpdos, (rpdo,))
+        out[n] = NodePdos(n, tp, (rpdo,))
     return out
+
+
+def default_layout(node_ids: Sequence[int]) -> dict[int, NodePdos]:
+    """The default layout (the signal table's default PDOs, shared RPDOs), keyed by node id."""
+    return layout(node_ids)
+
+
+#: The default TPDO mappings (kept as names for readers of the layout and for tests).
+TPDO1_MAPPING = tpdo_mapping(DEFAULT_TPDO_SIGNALS[0])
+TPDO2_MAPPING = tpdo_mapping(DEFAULT_TPDO_SIGNALS[1])

@@ -1,16 +1,9 @@
 """SI <-> raw conversions of the cyclic signals (pure, saturating with a flag).
 
-Resolutions (one count of the raw integer):
-
-=================  ==========  =====================  ==================  ====================
-signal             object      type                   one count           range
-=================  ==========  =====================  ==================  ====================
-link position      0x2020      INTEGER24              2 pi / 2^20 rad     +-8 turns (+-50.3 rad)
-motor position     0x2021      INTEGER24 (link side)  2 pi / 2^20 rad     +-8 turns
-joint torque       0x2022      INTEGER16              0.01 N m            +-327.67 N m
-torque rate        0x2023      INTEGER16              0.1 N m / s         +-3276.7 N m / s
-motor torque cmd   0x2000      INTEGER16              0.01 N m            +-327.67 N m
-=================  ==========  =====================  ==================  ====================
+The resolutions are those of the signal table (:mod:`hilbridge.protocol.signal_table`); this
+module adds the conversion of one value at a time (the cycle converts whole PDOs through the
+compiled codec of :mod:`hilbridge.protocol.pdo`, with the same rounding) and the CiA 402
+per-mille conversions.
 
 Rounding is to nearest; a value beyond the range saturates to the end of the range and sets
 ``saturated`` so the caller can count it (the bridge must not wrap a position silently).
@@ -22,13 +15,7 @@ import math
 from dataclasses import dataclass, field
 
 from hilbridge.errors import NonFiniteSignalError, ProtocolError
-from hilbridge.protocol.constants import (
-    OD_JOINT_TORQUE,
-    OD_JOINT_TORQUE_RATE,
-    OD_LINK_POSITION,
-    OD_MOTOR_POSITION,
-    OD_MOTOR_TORQUE_CMD,
-)
+from hilbridge.protocol import signal_table
 
 
 @dataclass(frozen=True, slots=True)
@@ -94,13 +81,20 @@ def from_raw(signal: Signal, raw: int) -> float:
     return raw * signal.resolution
 
 
-POSITION_RAD_PER_COUNT = 2.0 * math.pi / (1 << 20)
+def of(name: str) -> Signal:
+    """The scaling of the table's signal ``name`` (fixed resolution only)."""
+    t = signal_table.get(name)
+    if t.rated_by is not None:
+        raise ProtocolError(f"{name}: its resolution depends on 0x{t.rated_by[0]:04X}; use resolution_for()")
+    return Signal(t.name, t.index, t.resolution, t.bits, t.data_type.signed, t.unit)
 
-LINK_POSITION = Signal("link_position_rad", OD_LINK_POSITION, POSITION_RAD_PER_COUNT, 24, unit="rad")
-MOTOR_POSITION = Signal("motor_position_rad", OD_MOTOR_POSITION, POSITION_RAD_PER_COUNT, 24, unit="rad")
-JOINT_TORQUE = Signal("joint_torque_nm", OD_JOINT_TORQUE, 0.01, 16, unit="N m")
-JOINT_TORQUE_RATE = Signal("joint_torque_rate_nm_per_s", OD_JOINT_TORQUE_RATE, 0.1, 16, unit="N m/s")
-MOTOR_TORQUE = Signal("motor_torque_nm", OD_MOTOR_TORQUE_CMD, 0.01, 16, unit="N m")
+
+POSITION_RAD_PER_COUNT = signal_table.POSITION_RAD_PER_COUNT
+LINK_POSITION = of("link_position_rad")
+MOTOR_POSITION = of("motor_position_rad")
+JOINT_TORQUE = of("joint_torque_nm")
+JOINT_TORQUE_RATE = of("joint_torque_rate_nm_per_s")
+MOTOR_TORQUE = of("motor_torque_nm")
 
 ALL_SIGNALS = (LINK_POSITION, MOTOR_POSITION, JOINT_TORQUE, JOINT_TORQUE_RATE, MOTOR_TORQUE)
 
