@@ -4,6 +4,12 @@ Frames arrive through a ``can.Notifier`` (python-can's receive thread) and are r
 ``DriveNode``s; a small timer thread drives heartbeats and timeouts. A malformed, foreign or
 unroutable frame is counted and logged, never raised: a drive must not die of its bus.
 
+Time: every timestamp the nodes get is ``time_fn()`` (default ``time.monotonic``). With
+``tick_s=None`` there is no timer thread (and, in realtime, no plant thread): the caller runs the
+time-driven work with :meth:`DriveHost.tick`, so that a test on a fake clock is exact (advance the
+clock, call ``tick()``). Transport faults (drop, silence, delay) are ``host.faults``
+(:mod:`firmware_sim.drive.fault_hooks`).
+
 Clocks:
 
 * ``lockstep``: the plant moves only on SYNC. On SYNC k the host samples ``plant.sense()``,
@@ -20,7 +26,7 @@ import logging
 import threading
 import time
 from collections import deque
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal, Protocol
@@ -28,13 +34,18 @@ from typing import Literal, Protocol
 import can
 import numpy as np
 
-from hilbridge.errors import HilbridgeError, ProtocolError
+from hilbridge.errors import ConfigError, HilbridgeError, ProtocolError
 from hilbridge.protocol import pdo
 from hilbridge.protocol.constants import COB_SYNC, Cia402State, EmcyCode
 from hilbridge.protocol.frames import Frame, from_message, to_message
 from hilbridge.signals import DriveMeasurements
 
+from .fault_hooks import FaultHooks
 from .node import DriveNode, JointSample, layout_overrides
+
+#: COB-ID function codes whose node id is the low 7 bits (EMCY, SDO server -> client, heartbeat)
+_NODE_TX_FUNCTIONS = (0x080, 0x580, 0x700)
+_TPDO_COMM = (0x1800, 0x1801, 0x1802, 0x1803)
 
 
 class PlantPort(Protocol):
@@ -85,19 +96,27 @@ class DriveHost:
         od_path: the EDS (default: the hilbridge joint drive).
         layout: power-on PDO layout per node; default ``pdo.default_layout(node_ids)``;
             ``{}`` keeps the EDS defaults.
-        tick_s: period of the heartbeat/timeout thread (s).
+        tick_s: period of the heartbeat/timeout thread (s); None: no timer thread (nor, in
+            realtime, plant thread): the caller calls :meth:`tick`.
+        time_fn: the clock (s) of every timestamp the nodes get, of the delays of ``faults`` and
+            of the realtime plant; a fake clock goes with ``tick_s=None``.
+
+    Attributes:
+        faults: the transport fault hooks (:class:`~firmware_sim.drive.fault_hooks.FaultHooks`).
     """
 
     def __init__(self, bus: can.BusABC, plant: PlantPort, node_ids: Sequence[int], period_s: float, *,
                  clock: Literal["lockstep", "realtime"] = "lockstep", od_path: str | Path | None = None,
                  log: logging.Logger | None = None, layout: Mapping[int, pdo.NodePdos] | None = None,
-                 tick_s: float = 0.002):
+                 tick_s: float | None = 0.002, time_fn: Callable[[], float] = time.monotonic):
         if clock not in ("lockstep", "realtime"):
-            raise ValueError(f"clock must be 'lockstep' or 'realtime', got {clock!r}")
+            raise ConfigError(f"clock must be 'lockstep' or 'realtime', got {clock!r}", key="clock")
         if period_s <= 0:
-            raise ValueError(f"period_s must be positive, got {period_s}")
+            raise ConfigError(f"period_s must be positive, got {period_s}", key="period_s")
+        if tick_s is not None and not tick_s > 0:
+            raise ConfigError(f"tick_s must be positive or None (no timer thread), got {tick_s}", key="tick_s")
         if plant.n_joints != len(node_ids):
-            raise ValueError(f"plant has {plant.n_joints} joints, {len(node_ids)} node ids given")
+            raise ConfigError(f"plant has {plant.n_joints} joints, {len(node_ids)} node ids given", key="node_ids")
         self.bus, self.plant, self.period_s, self.clock = bus, plant, period_s, clock
         self.node_ids = tuple(node_ids)
         self.log = log or logging.getLogger("firmware_sim.drive")
@@ -109,12 +128,18 @@ class DriveHost:
         }
         self.counters = HostCounters()
         self.tick_s = tick_s
+        self.time_fn = time_fn
         self._lock = threading.RLock()  # nodes and sending
         self._plant_lock = threading.Lock()
         self._tau = np.zeros(len(self.node_ids))
         self._stop = threading.Event()
+        self._wake = threading.Event()  # the timer thread: a delayed frame was held, or stop
         self._threads: list[threading.Thread] = []
         self._notifier: can.Notifier | None = None
+        # realtime plant steps at t0 + k * period_s (time_fn), counted, not summed: no drift
+        self._plant_t0_s: float | None = None
+        self._plant_k = 0
+        self.faults = FaultHooks(self.node_ids, self._source_of, wake=self._wake.set)
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> DriveHost:
@@ -122,25 +147,49 @@ class DriveHost:
         if self._notifier is not None:
             raise RuntimeError("DriveHost already started")
         self._stop.clear()
-        now = time.monotonic()
+        now = self.time_fn()
         with self._lock:
             for node in self.nodes.values():
-                self._send(node.boot(now))
-        self._notifier = can.Notifier(self.bus, [_Listener(self)], timeout=0.05)
-        self._spawn(self._tick_loop, "drive-tick")
+                self._send(node.boot(now), now)
         if self.clock == "realtime":
-            self._spawn(self._plant_loop, "drive-plant")
+            self._plant_t0_s, self._plant_k = now, 0
+        self._notifier = can.Notifier(self.bus, [_Listener(self)], timeout=0.05)
+        if self.tick_s is not None:
+            self._spawn(self._tick_loop, "drive-tick")
+            if self.clock == "realtime":
+                self._spawn(self._plant_loop, "drive-plant")
         return self
 
     def stop(self) -> None:
-        """Stop receiving and join the threads (idempotent). The bus stays open."""
+        """Stop receiving and join the threads (idempotent). The bus stays open; frames held by
+        a delay are discarded (the drives went away)."""
         self._stop.set()
+        self._wake.set()
         if self._notifier is not None:
             self._notifier.stop(timeout=1.0)
             self._notifier = None
         for t in self._threads:
             t.join(timeout=2.0)
         self._threads.clear()
+        self._plant_t0_s = None
+        self.faults.discard_held()
+
+    def tick(self, now_s: float | None = None) -> None:
+        """Run the time-driven work once at ``now_s`` (default ``time_fn()``): send the delayed
+        frames due, then each node's heartbeat producer, heartbeat consumer and SDO timeout; in
+        realtime without the plant thread (``tick_s=None``), the plant steps due since the last.
+        The timer thread calls it every ``tick_s``; a test on a fake clock calls it itself."""
+        now = self.time_fn() if now_s is None else now_s
+        with self._lock:
+            self._send_now(self.faults.release(now))
+            for node in self.nodes.values():
+                try:
+                    self._send(node.tick(now), now)
+                except Exception as err:  # noqa: BLE001 - the timer must survive any bug
+                    self._error(f"node {node.node_id} tick raised {err!r}")
+        if self.clock == "realtime" and self.tick_s is None and self._plant_t0_s is not None:
+            for _ in range(self._plant_steps_due(now)):
+                self._advance_plant()
 
     def __enter__(self) -> DriveHost:
         return self.start()
@@ -159,6 +208,19 @@ class DriveHost:
         with self._lock:
             self._send(self.nodes[node_id].inject_fault(code))
 
+    def _source_of(self, frame: Frame) -> int | None:
+        """The node that sends frames with this COB-ID (the fault hooks act per node)."""
+        cob = frame.cob_id
+        for n, node in self.nodes.items():  # TPDO COB-IDs are configurable: ask each dictionary
+            for index in _TPDO_COMM:
+                value = int(node.store.get(index, 1))
+                if not value & 0x80000000 and value & 0x7FF == cob:
+                    return n
+        n = cob & 0x7F
+        if cob & 0x780 in _NODE_TX_FUNCTIONS and n in self.nodes:
+            return n
+        return None
+
     def _spawn(self, target, name: str) -> None:
         t = threading.Thread(target=target, name=name, daemon=True)
         t.start()
@@ -169,7 +231,13 @@ class DriveHost:
         self.counters.errors.append(text)
         self.log.warning("%s", text)
 
-    def _send(self, frames: list[Frame]) -> None:
+    def _send(self, frames: list[Frame], now_s: float | None = None) -> None:
+        # the fault hooks see every frame a node sends, at the time it sends it
+        if self.faults.active and frames:
+            frames = self.faults.outgoing(frames, self.time_fn() if now_s is None else now_s)
+        self._send_now(frames)
+
+    def _send_now(self, frames: list[Frame]) -> None:
         for f in frames:
             try:
                 self.bus.send(to_message(f))
@@ -186,7 +254,7 @@ class DriveHost:
             self.counters.malformed += 1
             self.log.info("ignored frame: %s", err)
             return
-        now = time.monotonic()
+        now = self.time_fn()
         try:
             with self._lock:
                 if frame.cob_id == COB_SYNC:
@@ -202,9 +270,12 @@ class DriveHost:
                     self.log.debug("foreign frame %s", frame)
                     return
                 bad = False
+                hears = self.faults.hears
                 for node in takers:
+                    if not hears(node.node_id):  # silenced: unplugged from the bus
+                        continue
                     before = node.counters.malformed
-                    self._send(node.handle(frame, now))
+                    self._send(node.handle(frame, now), now)
                     bad |= node.counters.malformed != before
                 self.counters.malformed += bad  # once per frame, however many nodes saw it
         except Exception as err:  # noqa: BLE001 - the receive thread must survive any bug
@@ -245,28 +316,51 @@ class DriveHost:
 
     # ------------------------------------------------------------------ threads
     def _tick_loop(self) -> None:
-        while not self._stop.wait(self.tick_s):
-            now = time.monotonic()
-            with self._lock:
-                for node in self.nodes.values():
-                    try:
-                        self._send(node.tick(now))
-                    except Exception as err:  # noqa: BLE001
-                        self._error(f"node {node.node_id} tick raised {err!r}")
+        assert self.tick_s is not None
+        next_tick_s = self.time_fn() + self.tick_s
+        while not self._stop.is_set():
+            # wake at the next tick or when the earliest delayed frame is due, whichever is first
+            self._wake.clear()
+            now = self.time_fn()
+            due = self.faults.next_due_s()
+            wait_s = next_tick_s - now if due is None else min(next_tick_s, due) - now
+            if wait_s > 0 and self._wake.wait(wait_s):
+                continue  # a frame was held (or stop): compute the wait again
+            now = self.time_fn()
+            if now >= next_tick_s:
+                self.tick(now)
+                next_tick_s = max(next_tick_s + self.tick_s, now)
+            else:
+                with self._lock:
+                    self._send_now(self.faults.release(now))
+
+    def _advance_plant(self) -> None:
+        try:
+            with self._plant_lock:
+                self.plant.advance(self._tau.copy(), self.period_s)
+        except Exception as err:  # noqa: BLE001
+            self.counters.plant_errors += 1
+            self._error(f"plant.advance() failed: {err!r}")
+
+    def _plant_steps_due(self, now: float) -> int:
+        """Realtime: how many plant steps are due at ``now`` (steps at t0 + k * period_s, the
+        first at start). Far behind (over 10 periods): one step, counted as an overrun, and the
+        schedule restarts from now rather than catching up."""
+        assert self._plant_t0_s is not None
+        due = int((now - self._plant_t0_s) // self.period_s) + 1 - self._plant_k
+        if due > 10:
+            self.counters.overruns += 1
+            self._plant_t0_s, self._plant_k = now, 1
+            return 1
+        due = max(due, 0)
+        self._plant_k += due
+        return due
 
     def _plant_loop(self) -> None:
-        next_s = time.monotonic()
         while not self._stop.is_set():
-            try:
-                with self._plant_lock:
-                    self.plant.advance(self._tau.copy(), self.period_s)
-            except Exception as err:  # noqa: BLE001
-                self.counters.plant_errors += 1
-                self._error(f"plant.advance() failed: {err!r}")
-            next_s += self.period_s
-            delay = next_s - time.monotonic()
-            if delay < -10 * self.period_s:  # far behind: count it and do not try to catch up
-                self.counters.overruns += 1
-                next_s = time.monotonic()
-            elif delay > 0:
+            for _ in range(self._plant_steps_due(self.time_fn())):
+                self._advance_plant()
+            assert self._plant_t0_s is not None
+            delay = self._plant_t0_s + self._plant_k * self.period_s - self.time_fn()
+            if delay > 0:
                 self._stop.wait(delay)
