@@ -20,7 +20,9 @@ import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
-from hilbridge.protocol.constants import COB_SYNC, FunctionCode
+from hilbridge.protocol import pdo, signal_table
+from hilbridge.protocol.constants import COB_SYNC
+from hilbridge.protocol.pdo import NodePdos
 
 DEFAULT_LIMIT = 0.70
 DEFAULT_FD_DATA_BITRATE = 5_000_000
@@ -104,29 +106,11 @@ def fd_load(layout: Sequence[FrameSpec], rate_hz: float, bitrate: float, data_bi
     return t * rate_hz
 
 
-def default_frames(n_joints: int, first_node: int = 1) -> tuple[FrameSpec, ...]:
-    """The contract's default layout for joints ``first_node .. first_node + n - 1``."""
-    if n_joints < 1:
-        raise ValueError(f"need at least one joint, got {n_joints}")
-    frames = [FrameSpec("SYNC", COB_SYNC, 0)]
-    nodes = list(range(first_node, first_node + n_joints))
-    for n in nodes:
-        frames.append(FrameSpec(f"TPDO1 node {n}", FunctionCode.TPDO1 + n, 8))
-        frames.append(FrameSpec(f"TPDO2 node {n}", FunctionCode.TPDO2 + n, 4))
-    for k in range(0, n_joints, 2):
-        pair = nodes[k : k + 2]
-        label = "+".join(str(n) for n in pair)
-        frames.append(FrameSpec(f"RPDO nodes {label}", FunctionCode.RPDO1 + pair[0], 4 * len(pair)))
-    return tuple(frames)
+def layout_frames(node_pdos: Mapping[int, NodePdos], *, sync: bool = True) -> tuple[FrameSpec, ...]:
+    """The frames of one cycle of a per-node PDO layout (:func:`hilbridge.protocol.pdo.layout`).
 
-
-def budget_for_layout(
-    node_pdos: Mapping[int, "object"], rate_hz: float, bitrate: float, *, sync: bool = True
-) -> BusBudget:
-    """Budget of a per-node PDO configuration (``pdo.default_layout`` or one from a config file).
-
-    Each enabled TPDO counts once per node, each RPDO COB-ID once per bus (shared RPDOs are one
-    frame); synchronous transmission type t counts 1/t per cycle.
+    Each enabled TPDO counts once per node with the bytes its mapping needs, each RPDO COB-ID once
+    per bus (shared RPDOs are one frame); synchronous transmission type t counts 1/t per cycle.
     """
     frames = [FrameSpec("SYNC", COB_SYNC, 0)] if sync else []
     seen: set[int] = set()
@@ -135,11 +119,45 @@ def budget_for_layout(
             if p.enabled:
                 rate = 1.0 / p.transmission_type if 1 <= p.transmission_type <= 240 else 1.0
                 frames.append(FrameSpec(f"TPDO{k + 1} node {node_id}", p.cob_id, p.mapping.byte_length, rate))
-        for k, p in enumerate(cfg.rpdos):
+    for node_id, cfg in sorted(node_pdos.items()):
+        for p in cfg.rpdos:
             if p.enabled and p.cob_id not in seen:
                 seen.add(p.cob_id)
-                frames.append(FrameSpec(f"RPDO 0x{p.cob_id:03X}", p.cob_id, p.mapping.byte_length))
-    return budget(frames, rate_hz, bitrate)
+                length = max(q.mapping.byte_length for c in node_pdos.values() for q in c.rpdos
+                             if q.enabled and q.cob_id == p.cob_id)
+                sharers = sorted(n for n, c in node_pdos.items() if any(q.cob_id == p.cob_id for q in c.rpdos))
+                frames.append(FrameSpec(f"RPDO nodes {'+'.join(map(str, sharers))}", p.cob_id, length))
+    return tuple(frames)
+
+
+def default_frames(n_joints: int, first_node: int = 1) -> tuple[FrameSpec, ...]:
+    """The frames of the default layout for joints ``first_node .. first_node + n - 1``."""
+    if n_joints < 1:
+        raise ValueError(f"need at least one joint, got {n_joints}")
+    return layout_frames(pdo.default_layout(range(first_node, first_node + n_joints)))
+
+
+def budget_for_layout(node_pdos: Mapping[int, NodePdos], rate_hz: float, bitrate: float, *,
+                      sync: bool = True) -> BusBudget:
+    """Budget of a per-node PDO layout (see :func:`layout_frames`)."""
+    return budget(layout_frames(node_pdos, sync=sync), rate_hz, bitrate)
+
+
+def lean_layout(node_pdos: Mapping[int, NodePdos]) -> dict[int, NodePdos]:
+    """The same nodes mapping only the signals the controller needs, packed into as few TPDOs as fit."""
+    needed = [s for s in signal_table.MEASURED if s.needed]
+    groups: list[list[str]] = [[]]
+    bits = 0
+    for s in needed:
+        if bits + s.bits > pdo.MAX_PDO_BITS:
+            groups.append([])
+            bits = 0
+        groups[-1].append(s.name)
+        bits += s.bits
+    ids = list(node_pdos)
+    shared = any(len([n for n, c in node_pdos.items() if any(q.cob_id == p.cob_id for q in c.rpdos)]) > 1
+                 for cfg in node_pdos.values() for p in cfg.rpdos)
+    return pdo.layout(ids, {n: groups for n in ids}, shared_rpdo=shared)
 
 
 @dataclass(frozen=True, slots=True)
@@ -151,14 +169,15 @@ class Suggestions:
         fd_load: load of the same frames on CAN FD (``fd_data_bitrate``).
         fd_data_bitrate: data-phase bit rate assumed for ``fd_load``.
         buses_needed: number of classic buses with the joints split evenly (SYNC on each).
-        load_without_tpdo2: load if TPDO2 (torque rate, statusword) is dropped from the cycle.
+        lean_load: load if every node mapped only the signals the controller needs, densely packed
+            (None when not computed: no layout given).
     """
 
     max_rate_hz: float
     fd_load: float
     fd_data_bitrate: float
     buses_needed: int | None
-    load_without_tpdo2: float
+    lean_load: float | None
 
 
 def suggest(
@@ -169,6 +188,7 @@ def suggest(
     limit: float = DEFAULT_LIMIT,
     n_joints: int | None = None,
     fd_data_bitrate: float = DEFAULT_FD_DATA_BITRATE,
+    node_pdos: Mapping[int, NodePdos] | None = None,
 ) -> Suggestions:
     """Alternatives for a layout that does not fit ``limit`` (see ``Suggestions``)."""
     b = budget(layout, rate_hz, bitrate)
@@ -180,11 +200,8 @@ def suggest(
             if budget(default_frames(per_bus), rate_hz, bitrate).fits(limit):
                 buses = k
                 break
-    lean = [f for f in layout if not f.name.startswith("TPDO2")]
-    return Suggestions(
-        max_rate, fd_load(layout, rate_hz, bitrate, fd_data_bitrate), fd_data_bitrate, buses,
-        budget(lean, rate_hz, bitrate).load,
-    )
+    lean = budget_for_layout(lean_layout(node_pdos), rate_hz, bitrate).load if node_pdos else None
+    return Suggestions(max_rate, fd_load(layout, rate_hz, bitrate, fd_data_bitrate), fd_data_bitrate, buses, lean)
 
 
 def format_budget(b: BusBudget) -> str:
@@ -207,20 +224,23 @@ def format_suggestions(s: Suggestions, limit: float) -> str:
         f"- lower the rate: fits up to {s.max_rate_hz:.0f} Hz",
         f"- CAN FD (arbitration at the nominal rate, data at {s.fd_data_bitrate / 1e6:g} Mbit/s): "
         f"{100 * s.fd_load:.1f}%",
-        f"- fewer signals (no TPDO2: torque rate and statusword): {100 * s.load_without_tpdo2:.1f}%",
     ]
+    if s.lean_load is not None:
+        out.append(f"- fewer signals (only those the controller needs, densely packed): {100 * s.lean_load:.1f}%")
     if s.buses_needed:
         out.append(f"- split the joints over {s.buses_needed} buses")
     return "\n".join(out)
 
 
-LayoutLoader = Callable[[str], Sequence[FrameSpec]]
+#: ``--config FILE`` -> the PDO layout that config configures (per node)
+LayoutLoader = Callable[[str], Mapping[int, NodePdos]]
 
 
 def main(argv: Sequence[str] | None = None, *, load_layout: LayoutLoader | None = None) -> int:
     """``hilbridge busload``: print the budget; exit 0 if it fits the limit, 2 if not (or bad input).
 
-    ``load_layout`` turns ``--config FILE`` into frames; the project CLI passes its loader.
+    ``load_layout`` turns ``--config FILE`` into the layout it configures; the project CLI passes its
+    loader (and the config's rate and bit rate as ``--rate-hz``/``--bitrate``).
     """
     ap = argparse.ArgumentParser(prog="hilbridge busload", description="Worst-case CAN bus-load budget of the PDO layout.")
     ap.add_argument("--joints", type=int, default=2, help="number of joints (default 2)")
@@ -238,11 +258,11 @@ def main(argv: Sequence[str] | None = None, *, load_layout: LayoutLoader | None 
         if load_layout is None:
             print("error: --config needs the project CLI (hilbridge busload); use --joints here")
             return 2
-        layout = tuple(load_layout(args.config))
-        n_joints = None
+        nodes = load_layout(args.config)
     else:
-        layout = default_frames(args.joints)
-        n_joints = args.joints
+        nodes = pdo.default_layout(range(1, args.joints + 1))
+    layout = layout_frames(nodes)
+    n_joints = len(nodes)
     b = budget(layout, args.rate_hz, args.bitrate)
     print(format_budget(b))
     if b.fits(args.limit):
@@ -250,13 +270,13 @@ def main(argv: Sequence[str] | None = None, *, load_layout: LayoutLoader | None 
         return 0
     print(f"does not fit: {100 * b.load:.1f}% > {100 * args.limit:.0f}%. What would:")
     s = suggest(layout, args.rate_hz, args.bitrate, limit=args.limit, n_joints=n_joints,
-                fd_data_bitrate=args.fd_data_bitrate)
+                fd_data_bitrate=args.fd_data_bitrate, node_pdos=nodes)
     print(format_suggestions(s, args.limit))
     return 2
 
 
 __all__ = [
     "BudgetRow", "BusBudget", "FrameSpec", "Suggestions", "budget", "budget_for_layout",
-    "classic_frame_bits", "default_frames", "fd_frame_time_s", "fd_load", "format_budget",
+    "classic_frame_bits", "default_frames", "layout_frames", "lean_layout", "fd_frame_time_s", "fd_load", "format_budget",
     "main", "suggest",
 ]

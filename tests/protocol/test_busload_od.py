@@ -44,7 +44,18 @@ def test_suggestions_for_four_joints():
     assert busload.budget(frames, s.max_rate_hz, 1e6).load == pytest.approx(0.70)
     assert s.buses_needed == 2
     assert s.fd_load < 0.70
-    assert s.load_without_tpdo2 < busload.budget(frames, 1000, 1e6).load
+    assert s.lean_load is None  # no layout given
+
+
+def test_lean_suggestion_drops_optional_signals():
+    # the current in a TPDO3 of its own (2 bytes) costs one more frame per node; the lean layout drops it
+    names = (*pdo.DEFAULT_TPDO_SIGNALS, ("motor_current_a",))
+    nodes = pdo.layout([1, 2, 3, 4], {n: names for n in (1, 2, 3, 4)})
+    frames = busload.layout_frames(nodes)
+    full = busload.budget(frames, 1000, 1e6)
+    s = busload.suggest(frames, 1000, 1e6, n_joints=4, node_pdos=nodes)
+    assert full.bits_per_cycle - 4 * busload.classic_frame_bits(2) == pytest.approx(s.lean_load * 1000)
+    assert busload.budget(busload.default_frames(4), 1000, 1e6).load == pytest.approx(s.lean_load)
 
 
 def test_main_fits(capsys):
@@ -62,7 +73,7 @@ def test_main_does_not_fit(capsys):
 def test_main_config_hook(capsys):
     assert busload.main(["--config", "x.yaml"]) == 2
     assert "--config" in capsys.readouterr().out
-    assert busload.main(["--config", "x.yaml"], load_layout=lambda p: busload.default_frames(1)) == 0
+    assert busload.main(["--config", "x.yaml"], load_layout=lambda p: pdo.default_layout([1])) == 0
 
 
 def test_main_help_and_bad_args(capsys):
