@@ -59,7 +59,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from firmware_sim.physics import build_plant
     from hilbridge.config import load_config
-    from hilbridge.experiment.trajectory import make_trajectory
+    from hilbridge.trajectory import make_trajectory
     from hilbridge.model import build_robot
 
     try:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import json
 import sys
 import tempfile
@@ -24,13 +25,15 @@ from pathlib import Path
 
 import can
 
+from firmware_sim.drive import DriveHost
+from firmware_sim.physics import build_plant
 from hilbridge.busrun import BusLink, master_config
 from hilbridge.config import load_config
 from hilbridge.control import Desired, initial_state, make_params, step
 from hilbridge.experiment.runner import DirectLink
-from hilbridge.experiment.trajectory import make_trajectory
 from hilbridge.master import Master
 from hilbridge.model.robot import build_robot
+from hilbridge.trajectory import make_trajectory
 
 VARIANTS = ("direct", "bus", "bus+log")
 
@@ -60,8 +63,6 @@ def _run(link, params, traj, period_s: float, cycles: int, warmup: int) -> dict:
 
 @contextlib.contextmanager
 def _bus_link(cfg, plant, log_path: Path | None, channel: str):
-    from firmware_sim.drive import DriveHost
-
     master_bus = can.Bus(interface="virtual", channel=channel)
     drive_bus = can.Bus(interface="virtual", channel=channel)
     try:
@@ -77,11 +78,8 @@ def _bus_link(cfg, plant, log_path: Path | None, channel: str):
 def measure(cycles: int = 3000, *, law: str = "adaptive", warmup: int = 200,
             variants: tuple[str, ...] = VARIANTS) -> dict:
     """Run every variant of ``variants`` and return the figures (see the module docstring)."""
-    from firmware_sim.physics import build_plant
-
     cfg = load_config()
     if cfg.bus.clock != "lockstep":
-        import dataclasses
         cfg = dataclasses.replace(cfg, bus=dataclasses.replace(cfg.bus, clock="lockstep"))
     robot = build_robot(cfg)
     traj = make_trajectory(cfg.trajectory, robot, source=cfg.source_path)

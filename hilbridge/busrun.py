@@ -24,9 +24,13 @@ from pathlib import Path
 
 import can
 
+from firmware_sim.drive import DriveHost
+from firmware_sim.physics import build_plant
 from hilbridge.config import HilConfig
 from hilbridge.master import BringUpConfig, ClockMode, Master, MasterConfig
+from hilbridge.protocol import busload
 from hilbridge.protocol.constants import NmtCommand
+from hilbridge.protocol.od import load_dictionary
 from hilbridge.signals import DriveCommands, DriveMeasurements
 
 _channel_counter = itertools.count()
@@ -35,8 +39,6 @@ _channel_counter = itertools.count()
 @functools.lru_cache(maxsize=None)
 def drive_identity() -> tuple[int, int]:
     """(vendor id, product code) of the hilbridge joint drive, from its EDS."""
-    from hilbridge.protocol.od import load_dictionary
-
     d = load_dictionary(1).defaults()
     return int(d[(0x1018, 1)]), int(d[(0x1018, 2)])
 
@@ -98,8 +100,6 @@ def bus_summary(cfg: HilConfig, *, interface: str, channel: str | None, embedded
 
 
 def _warn_if_over_budget(cfg: HilConfig) -> None:
-    from hilbridge.protocol import busload
-
     b = busload.budget(busload.default_frames(cfg.n_joints, first_node=cfg.node_ids[0]),
                        1.0 / cfg.control.period_s, cfg.bus.bitrate_bit_per_s)
     if not b.fits():
@@ -129,9 +129,6 @@ def make_bus_factory(cfg: HilConfig, robot, *, interface: str, channel: str | No
         master: Master | None = None
         try:
             if embedded:
-                from firmware_sim.drive import DriveHost
-                from firmware_sim.physics import build_plant
-
                 drive_bus = can.Bus(interface=interface, channel=chan, **kwargs)
                 stack.callback(drive_bus.shutdown)
                 plant = build_plant(cfg)

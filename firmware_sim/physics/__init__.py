@@ -2,14 +2,14 @@
 
 from firmware_sim.physics.plant import FlexibleJointPlant, PlantState
 from firmware_sim.physics.sensors import DriveSensors
+from hilbridge.config import HilConfig
+from hilbridge.model import RobotModel, build_robot
 
 __all__ = ["FlexibleJointPlant", "PlantState", "DriveSensors", "build_plant"]
 
 
-def build_plant(cfg, *, robot=None):
+def build_plant(cfg: HilConfig, *, robot: RobotModel | None = None) -> FlexibleJointPlant:
     """The plant of a validated HilConfig, with its sensor models (implements PlantPort)."""
-    from hilbridge.model import build_robot
-
     robot = robot or build_robot(cfg)
     return FlexibleJointPlant(robot, period_substeps=cfg.plant.substeps,
                               sensors=DriveSensors(cfg.sensors, robot.n, period_s=cfg.control.period_s))

@@ -11,7 +11,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from hilbridge.experiment.runner import RunResult  # noqa: E402
-from hilbridge.experiment.trajectory import SumOfSines  # noqa: E402
+from hilbridge.trajectory import SumOfSines  # noqa: E402
 
 
 def _save(fig, path: Path) -> str:

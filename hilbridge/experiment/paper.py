@@ -16,10 +16,12 @@ from typing import Callable, ContextManager
 
 import numpy as np
 
+from firmware_sim.physics import build_plant
 from hilbridge.config import HilConfig
+from hilbridge.experiment.report import write_report
 from hilbridge.experiment.runner import DirectLink, DriveLink, ProgressFn, RunResult, run_law
-from hilbridge.experiment.trajectory import SumOfSines, make_trajectory
 from hilbridge.model.robot import RobotModel, build_robot
+from hilbridge.trajectory import SumOfSines, make_trajectory
 
 LinkFactory = Callable[[str, SumOfSines], ContextManager[DriveLink]]
 
@@ -31,8 +33,6 @@ CLAIM_MASS_TOLERANCE = 0.10
 
 def direct_link_factory(cfg: HilConfig, robot: RobotModel) -> LinkFactory:
     """A fresh plant at rest at the trajectory's start for every run, coupled directly."""
-    from firmware_sim.physics import build_plant
-
     @contextlib.contextmanager
     def factory(law: str, traj: SumOfSines):
         plant = build_plant(cfg, robot=robot)
@@ -165,11 +165,11 @@ def run_experiment(cfg: HilConfig, out_dir: str | Path, *, link_factory: LinkFac
     _write_json(out / "summary.json", summary)
     _save_signals(out, results)
     if figures:
+        # Lazy for start-up time only (matplotlib costs about a second; runs with figures=False never
+        # load it): no cycle, figures imports only the runner and the trajectory.
         from hilbridge.experiment.figures import write_figures
 
         summary["figures"] = write_figures(out, traj, results, robot)
-    from hilbridge.experiment.report import write_report
-
     write_report(out / "report.md", summary)
     _write_json(out / "summary.json", summary)
     return summary

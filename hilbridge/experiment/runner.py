@@ -18,7 +18,7 @@ import numpy as np
 
 from hilbridge.config import HilConfig
 from hilbridge.control import Desired, initial_state, make_params, step
-from hilbridge.experiment.trajectory import SumOfSines
+from hilbridge.trajectory import SumOfSines
 from hilbridge.model.robot import RobotModel
 from hilbridge.signals import DriveCommands, DriveMeasurements
 

@@ -73,7 +73,7 @@ def test_identity_is_checked_against_the_config(short_cfg, tmp_path):
     """A drive whose 0x1018 vendor id differs from bus.vendor_id stops the run at bring-up with
     an error naming the node and the object."""
     from hilbridge.errors import BringUpError
-    from hilbridge.experiment.trajectory import make_trajectory
+    from hilbridge.trajectory import make_trajectory
     from hilbridge.model import build_robot
 
     cfg = dataclasses.replace(short_cfg, bus=dataclasses.replace(short_cfg.bus, vendor_id=0x1234))
@@ -89,7 +89,7 @@ def test_identity_is_checked_against_the_config(short_cfg, tmp_path):
 def test_bring_up_writes_each_joints_torque_limit(short_cfg, tmp_path):
     """0x6072 is per mille of the rated torque (176 N m in the EDS), rounded down: joint 2's
     176 N m is 1000, joint 4's 100 N m is 568."""
-    from hilbridge.experiment.trajectory import make_trajectory
+    from hilbridge.trajectory import make_trajectory
     from hilbridge.model import build_robot
 
     factory = make_bus_factory(short_cfg, None, interface="virtual", channel="t-limit", out_dir=tmp_path,

@@ -1,6 +1,6 @@
 import numpy as np
 
-from hilbridge.experiment.trajectory import LIMIT_MARGIN, make_trajectory
+from hilbridge.trajectory import LIMIT_MARGIN, make_trajectory
 
 
 def test_trajectory_periodic_at_rest_inside_limits(cfg2, robot2):
