@@ -1,76 +1,165 @@
-"""The CiA 402 side of a ``DriveNode``: state machine, torque, faults, EMCY and error history.
+"""The CiA 402 axis of one drive: the power drive state machine, cyclic synchronous torque,
+quick stop, the fault reaction and the reaction to a lost connection (CiA 402-2).
 
-Split out of ``node.py`` to keep modules small; ``Cia402Mixin`` works on the node's own state
-(``DriveNode`` inherits it) because the controlword, the torque and the fault reaction are
-reached from SDO, RPDO, NMT and timeout paths alike and must see one state.
+* State machine: ``hilbridge.protocol.cia402.step`` (the transitions are listed there), driven by
+  the controlword 0x6040 (SDO or RPDO); the statusword 0x6041 is rewritten after every change.
+  Transitions 1 (self-test) and 14 (fault reaction done) follow at once.
+* Quick stop (transition 11): the axis stays in Quick stop active with zero torque for one SYNC
+  period of its own, then with 0x605A quick stop option code 0..4 goes to Switch on disabled at
+  the next SYNC (transition 12); with 5..8 it stays until the master enables again (16).
+* Torque (mode 0x6060 = 10, cyclic synchronous torque, the only mode): the source is the last of
+  0x2000 motor torque command (raw, ``scaling.MOTOR_TORQUE``) or 0x6071 target torque (per mille
+  of 0x6076 rated torque, mN m) written; clamped to +-0x6072 max torque (per mille of rated) with
+  statusword bit 11 'internal limit active'; 0 N m unless Operation enabled. The torque actual
+  value 0x6077 (per mille of rated) is the torque applied. Units: N m on the node's side.
+* Faults: a fault (``fault``) records 0x603F error code and signals EMCY with the generic and
+  device-profile register bits; the fault reset (transition 15) clears 0x603F and the EMCY
+  producer's register. A lost connection (heartbeat or RPDO timeout) reacts as 0x6007 abort
+  connection option code says: 0 nothing, 1 fault, 2 disable voltage, 3 quick stop.
 """
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+import logging
 
-from hilbridge.protocol import cia402, codec, scaling
+from hilbridge.protocol import cia402, scaling
 from hilbridge.protocol.constants import (
-    OD_ABORT_CONNECTION, OD_CONTROLWORD, OD_ERROR_HISTORY, OD_ERROR_REGISTER, OD_MAX_TORQUE,
-    OD_MOTOR_TORQUE_CMD, OD_QUICK_STOP_OPTION, OD_RATED_TORQUE, OD_STATUSWORD, OD_TARGET_TORQUE,
-    OD_TORQUE_ACTUAL, AbortConnectionOption, Cia402State, EmcyCode, ErrorRegister, NmtState,
-    OperationMode, SdoAbort,
+    OD_ABORT_CONNECTION, OD_CONTROLWORD, OD_MAX_TORQUE, OD_MODES_DISPLAY, OD_MODES_OF_OPERATION, OD_MOTOR_TORQUE_CMD,
+    OD_QUICK_STOP_OPTION, OD_RATED_TORQUE, OD_STATUSWORD, OD_TARGET_TORQUE, OD_TORQUE_ACTUAL, AbortConnectionOption,
+    Cia402State, EmcyCode, ErrorRegister, OperationMode, SdoAbort,
 )
 
-from .objects import Value
-
-if TYPE_CHECKING:  # the attributes Cia402Mixin expects of its node, for readers and checkers only
-    import logging
-
-    from .node import NodeCounters
-    from .objects import ObjectStore
+from .counters import NodeCounters
+from .emcy import EmcySignal
+from .objects import ObjectStore, Value
 
 OD_ERROR_CODE = 0x603F
 S = Cia402State
 _CW, _QSO, _RATED, _TARGET = (OD_CONTROLWORD, 0), (OD_QUICK_STOP_OPTION, 0), (OD_RATED_TORQUE, 0), (OD_TARGET_TORQUE, 0)
 _MOTOR_CMD, _MAX_TQ, _TQ_ACT = (OD_MOTOR_TORQUE_CMD, 0), (OD_MAX_TORQUE, 0), (OD_TORQUE_ACTUAL, 0)
-_STATUSWORDS: dict[tuple[Cia402State, bool], int] = {}  # cia402.statusword is pure: memoised
 _SW = (OD_STATUSWORD, 0)
+_STATUSWORDS: dict[tuple[Cia402State, bool], int] = {}  # cia402.statusword is pure: memoised
 
 
-class Cia402Mixin:
-    """CiA 402 state machine, applied torque, faults and EMCY. Part of ``DriveNode``.
+class Cia402Axis:
+    """State machine, applied torque and fault reaction of node ``node_id`` (see the module docstring).
 
-    Relies on the node for ``node_id``, ``store``, ``counters``, ``log``, ``nmt_state``,
-    ``_emit`` and the CiA 402 state that ``_power_on`` initialises.
+    Args:
+        node_id: the CANopen node id (for the log).
+        store: the node's object dictionary; the axis registers the write hooks of 0x6040,
+            0x6060, 0x2000 and 0x6071 on it.
+        emcy: the node's EMCY producer (faults, lost connection, fault reset).
+        counters: the node's counters (``torque_clamped``).
+        log: where transitions (debug) and lost connections (warning) are logged.
+
+    ``state``, ``applied_torque_nm`` (N m, over the present period) and ``internal_limit`` are
+    read by the node's owner; the rest of the state is the axis's own.
     """
 
-    if TYPE_CHECKING:
-        node_id: int
-        store: ObjectStore
-        counters: NodeCounters
-        log: logging.Logger
-        nmt_state: NmtState
-        state: Cia402State
-        applied_torque_nm: float
-        internal_limit: bool
-        _prev_cw: int
-        _fault_code: int | None
-        _torque_source: int
-        _qs_fresh: bool
+    def __init__(self, node_id: int, store: ObjectStore, emcy: EmcySignal, counters: NodeCounters,
+                 log: logging.Logger):
+        self.node_id = node_id
+        self._store = store
+        self._emcy = emcy
+        self._counters = counters
+        self._log = log
+        store.validators[OD_MODES_OF_OPERATION] = self._check_mode
+        store.after_write[OD_MODES_OF_OPERATION] = lambda i, s, v: store.set(OD_MODES_DISPLAY, 0, v)
+        store.after_write[OD_CONTROLWORD] = lambda i, s, v: self.controlword_written()
+        store.after_write[OD_MOTOR_TORQUE_CMD] = lambda i, s, v: self._set_source(OD_MOTOR_TORQUE_CMD)
+        store.after_write[OD_TARGET_TORQUE] = lambda i, s, v: self._set_source(OD_TARGET_TORQUE)
+        self.state = S.NOT_READY_TO_SWITCH_ON
+        self.applied_torque_nm = 0.0
+        self.internal_limit = False
+        self._prev_cw = 0  # the controlword at the previous evaluation (edges: fault reset)
+        self._fault_code: int | None = None  # a fault not yet reset
+        self._torque_source = OD_MOTOR_TORQUE_CMD
+        self._qs_fresh = False  # quick stop began in this SYNC period
+        self.power_on()
 
-    # ------------------------------------------------------------------ CiA 402
+    def power_on(self) -> None:
+        """Power on (and NMT reset node): Not ready to switch on, then at once Switch on disabled."""
+        self.state = S.NOT_READY_TO_SWITCH_ON
+        self._prev_cw = 0
+        self._fault_code = None
+        self._torque_source = OD_MOTOR_TORQUE_CMD
+        self.applied_torque_nm = 0.0
+        self.internal_limit = False
+        self._qs_fresh = False
+        self._step()  # transition 1: self-test is instantaneous
+
+    # ------------------------------------------------------------------ inputs
+    def controlword_written(self) -> None:
+        """0x6040 was written (SDO or RPDO): evaluate the state machine, update the torque."""
+        self._step()
+        self._update_torque()
+
+    def torque_command_written(self, index: int) -> None:
+        """0x2000 or 0x6071 was written by RPDO: it is the source from the next update on."""
+        self._torque_source = index
+
+    def on_sync(self) -> None:
+        """SYNC, after the RPDO data: a quick stop one period old ends; the torque for the next
+        period is set. Ends the SYNC period (see the quick stop in the module docstring)."""
+        self._step(sync=True)
+        self._update_torque()
+        self._qs_fresh = False
+
+    def drop_commands(self) -> None:
+        """The PDOs stopped (NMT left operational): zero the torque commands they carried."""
+        st = self._store
+        if self._torque_source == OD_MOTOR_TORQUE_CMD:
+            st.set(OD_MOTOR_TORQUE_CMD, 0, 0)
+        st.set(OD_TARGET_TORQUE, 0, 0)
+        self._update_torque()
+
+    # ------------------------------------------------------------------ faults
+    def fault(self, code: int) -> None:
+        """A drive fault with EMCY ``code``: 0x603F, EMCY, fault reaction (transitions 13, 14)."""
+        self._fault_code = code
+        self._store.set(OD_ERROR_CODE, 0, code)
+        self._emcy.signal(code, ErrorRegister.GENERIC | ErrorRegister.DEVICE_PROFILE)
+        self._step()
+        self._update_torque()
+
+    def comm_error(self, code: int, why: str) -> None:
+        """Loss of the master or of its RPDOs (EMCY ``code``): EMCY, then the 0x6007 reaction."""
+        self._log.warning("node %d: %s", self.node_id, why)
+        option = int(self._store.get(OD_ABORT_CONNECTION))
+        if option == AbortConnectionOption.FAULT:
+            self.fault(code)
+            return
+        self._emcy.signal(code, ErrorRegister.GENERIC | ErrorRegister.COMMUNICATION)
+        self.connection_lost(option)
+
+    def connection_lost(self, option: int | None = None) -> None:
+        """The 0x6007 reaction (``option``, default the value in the dictionary), without EMCY."""
+        option = int(self._store.get(OD_ABORT_CONNECTION)) if option is None else option
+        if option == AbortConnectionOption.FAULT:
+            self.fault(EmcyCode.HEARTBEAT_LOST)
+            return
+        if option == AbortConnectionOption.DISABLE_VOLTAGE:
+            cw = cia402.Command.DISABLE_VOLTAGE
+        elif option == AbortConnectionOption.QUICK_STOP:
+            cw = cia402.Command.QUICK_STOP
+        else:
+            return
+        self._store.set(OD_CONTROLWORD, 0, int(cw))
+        self.controlword_written()
+
+    # ------------------------------------------------------------------ internals
     def _check_mode(self, index: int, sub: int, value: Value) -> None:
         if value != OperationMode.CYCLIC_SYNC_TORQUE:
-            raise self.store.abort(index, sub, SdoAbort.INVALID_VALUE)
+            raise self._store.abort(index, sub, SdoAbort.INVALID_VALUE)
 
     def _set_source(self, index: int) -> None:
         self._torque_source = index
         self._update_torque()
 
-    def _controlword_written(self) -> None:
-        self._step402()
-        self._update_torque()
-
-    def _step402(self, *, sync: bool = False) -> None:
+    def _step(self, *, sync: bool = False) -> None:
         """Evaluate the state machine; automatic transitions 1 and 14 follow at once, and the
         quick stop (0x605A 1..4) ends at the next SYNC, after one period of zero torque."""
-        values = self.store.values
+        values = self._store.values
         cw = int(values[_CW])
         qso = int(values[_QSO])
         for _ in range(4):
@@ -82,19 +171,19 @@ class Cia402Mixin:
             if num is None:
                 break
             self.state = new
-            self.log.debug("node %d: CiA 402 transition %d %s -> %s", self.node_id, num, old.name, new.name)
+            self._log.debug("node %d: CiA 402 transition %d %s -> %s", self.node_id, num, old.name, new.name)
             if num == 15:
                 self._fault_code = None
-                self.store.set(OD_ERROR_REGISTER, 0, 0)
-                self.store.set(OD_ERROR_CODE, 0, 0)
-                self._emcy(EmcyCode.NO_ERROR, 0, record=False)
+                self._store.set(OD_ERROR_CODE, 0, 0)
+                self._emcy.clear()
             if num == 11:
                 self._qs_fresh = True  # the stop takes a period of its own
             if num not in (1, 13, 14) and not (num == 12 and sync):
                 break
-        values[_SW] = self._statusword()
+        values[_SW] = self.statusword()
 
-    def _statusword(self) -> int:
+    def statusword(self) -> int:
+        """0x6041 for the present state and internal-limit bit."""
         key = (self.state, self.internal_limit)
         sw = _STATUSWORDS.get(key)
         if sw is None:
@@ -102,7 +191,7 @@ class Cia402Mixin:
         return sw
 
     def _update_torque(self) -> None:
-        values = self.store.values
+        values = self._store.values
         rated_mnm = int(values[_RATED])
         if self._torque_source == OD_TARGET_TORQUE:
             target = scaling.permille_to_nm(int(values[_TARGET]), rated_mnm)
@@ -113,65 +202,7 @@ class Cia402Mixin:
             target = 0.0
         clamped = max(-limit, min(limit, target))
         self.internal_limit = clamped != target
-        self.counters.torque_clamped += self.internal_limit
+        self._counters.torque_clamped += self.internal_limit
         self.applied_torque_nm = clamped
         values[_TQ_ACT] = scaling.nm_to_permille(clamped, rated_mnm).raw
-        values[_SW] = self._statusword()
-
-    # ------------------------------------------------------------------ faults and EMCY
-    def _pending_fault(self, code: int) -> None:
-        self._fault_code = code
-        self.store.set(OD_ERROR_CODE, 0, code)
-        self._emcy(code, ErrorRegister.GENERIC | ErrorRegister.DEVICE_PROFILE)
-        self._step402()
-        self._update_torque()
-
-    def _comm_error(self, code: int, why: str) -> None:
-        """Loss of the master or of its RPDOs: EMCY, then the 0x6007 reaction."""
-        self.log.warning("node %d: %s", self.node_id, why)
-        option = int(self.store.get(OD_ABORT_CONNECTION))
-        if option == AbortConnectionOption.FAULT:
-            self._pending_fault(code)
-            return
-        self._emcy(code, ErrorRegister.GENERIC | ErrorRegister.COMMUNICATION)
-        self._connection_lost(option)
-
-    def _connection_lost(self, option: int | None = None) -> None:
-        option = int(self.store.get(OD_ABORT_CONNECTION)) if option is None else option
-        cw = None
-        if option == AbortConnectionOption.DISABLE_VOLTAGE:
-            cw = cia402.Command.DISABLE_VOLTAGE
-        elif option == AbortConnectionOption.QUICK_STOP:
-            cw = cia402.Command.QUICK_STOP
-        elif option == AbortConnectionOption.FAULT:
-            self._pending_fault(EmcyCode.HEARTBEAT_LOST)
-            return
-        if cw is not None:
-            self.store.set(OD_CONTROLWORD, 0, int(cw))
-            self._controlword_written()
-
-    def _emcy(self, code: int, register_bits: int, *, record: bool = True) -> None:
-        reg = 0 if not record else int(self.store.get(OD_ERROR_REGISTER)) | register_bits | ErrorRegister.GENERIC
-        self.store.set(OD_ERROR_REGISTER, 0, reg)
-        if record:
-            self._push_history(code)
-        if self.nmt_state in (NmtState.PRE_OPERATIONAL, NmtState.OPERATIONAL):
-            self._emit(codec.encode_emcy(self.node_id, code, reg))
-            self.counters.emcy_sent += 1
-
-    def _push_history(self, code: int) -> None:
-        st = self.store
-        depth = max(k for i, k in st.dictionary.objects if i == OD_ERROR_HISTORY)
-        for k in range(depth, 1, -1):
-            st.set(OD_ERROR_HISTORY, k, st.get(OD_ERROR_HISTORY, k - 1))
-        st.set(OD_ERROR_HISTORY, 1, code)
-        st.set(OD_ERROR_HISTORY, 0, min(depth, int(st.get(OD_ERROR_HISTORY, 0)) + 1))
-
-    def _check_history(self, index: int, sub: int, value: Value) -> None:
-        if sub == 0 and value != 0:
-            raise self.store.abort(index, sub, SdoAbort.INVALID_VALUE)
-
-    def _clear_history(self) -> None:
-        for i, k in self.store.dictionary.objects:
-            if i == OD_ERROR_HISTORY and k:
-                self.store.set(i, k, 0)
+        values[_SW] = self.statusword()

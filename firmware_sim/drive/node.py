@@ -3,71 +3,66 @@ machine, cyclic synchronous torque). A plain state machine: frames and time in, 
 
 The node never touches a bus or a clock; ``DriveHost`` feeds it. Times are seconds of any
 monotonic clock. The plant's quantities come in per SYNC as a ``JointSample`` and the motor
-torque to apply over the next period goes out as ``applied_torque_nm``.
+torque to apply over the next period goes out as ``applied_torque_nm`` (N m).
+
+``DriveNode`` is a facade over parts that each own their state, in the shape of canopen's
+``LocalNode``: ``sdo`` (``SdoServer``), ``nmt`` (``NmtSlave``), ``pdo`` (``PdoEngine``), ``axis``
+(``Cia402Axis``) and ``emcy`` (``EmcyProducer``), all on one ``ObjectStore``. The parts do not
+know each other's classes: the facade wires them with callables and small protocols (the
+axis and the PDO engine signal errors through ``EmcySignal``; the PDO engine tells the axis
+about written controlwords and torque commands; the NMT slave tells the facade about state
+changes and resets, which it passes on). The facade routes frames by COB-ID and owns the
+output queue every part emits into, so the frames of one call come out in the order they
+were produced.
 
 Order at SYNC (the contract's lockstep order): the host samples the plant; ``on_sync``
 stores the sample, applies the RPDO data received since the previous SYNC (controlword first,
-so the statusword sent is the one after it), checks the RPDO timeout, sends the TPDOs due, and
-leaves the torque for the period in ``applied_torque_nm``.
-
-The node's behaviour is split over three modules so that each stays small: this one holds the
-entry points, NMT, SDO and heartbeat handling (the communication state); ``process_data`` the
-PDOs and the sample (``PdoMixin``); ``cia402_axis`` the state machine, torque, faults and EMCY
-(``Cia402Mixin``). ``DriveNode`` inherits both mixins, so all three share one object's state.
+so the statusword sent is the one after it), checks the RPDO timeout, evaluates the state
+machine and the torque, sends the TPDOs due, and leaves the torque for the period in
+``applied_torque_nm``.
 """
 
 from __future__ import annotations
 
 import logging
 from collections.abc import Mapping
-from dataclasses import dataclass
 from pathlib import Path
 
 from hilbridge.errors import ProtocolError
-from hilbridge.protocol import codec
-from hilbridge.protocol.constants import (
-    OD_CONSUMER_HEARTBEAT, OD_CONTROLWORD, OD_ERROR_HISTORY, OD_MODES_DISPLAY, OD_MODES_OF_OPERATION,
-    OD_MOTOR_TORQUE_CMD, OD_PRODUCER_HEARTBEAT, OD_RPDO_MAX_MISSED, OD_TARGET_TORQUE, EmcyCode,
-    FunctionCode, NmtCommand, NmtState,
-)
+from hilbridge.protocol.constants import Cia402State, EmcyCode, FunctionCode, NmtState
 from hilbridge.protocol.frames import Frame
 
-from . import pdo_rules
-from .cia402_axis import S, Cia402Mixin
+from .cia402_axis import Cia402Axis
+from .counters import NodeCounters as NodeCounters
+from .emcy import EmcyProducer
+from .nmt_slave import NmtSlave
 from .objects import ObjectStore, Value, cached_dictionary
-from .process_data import JointSample, PdoMixin
+from .pdo_engine import PdoEngine
+from .sample import JointSample as JointSample
+from .sample import store_sample
 from .sdo_server import SdoServer
 
 # Re-exported: these lived in node.py before the split, and importers still find them here.
+from hilbridge.protocol.constants import OD_ADDITIONAL_POSITION as OD_ADDITIONAL_POSITION
+from hilbridge.protocol.constants import OD_POSITION_ACTUAL as OD_POSITION_ACTUAL
+from hilbridge.protocol.constants import OD_VELOCITY_ACTUAL as OD_VELOCITY_ACTUAL
 from .cia402_axis import OD_ERROR_CODE as OD_ERROR_CODE
-from .process_data import OD_ADDITIONAL_POSITION as OD_ADDITIONAL_POSITION
-from .process_data import OD_POSITION_ACTUAL as OD_POSITION_ACTUAL
-from .process_data import OD_VELOCITY_ACTUAL as OD_VELOCITY_ACTUAL
 from .process_data import layout_overrides as layout_overrides
 
+#: Vendor object: writing an EMCY code raises a drive fault with it (as ``inject_fault``).
 OD_FAULT_INJECTION = 0x2011
 
 
-@dataclass(slots=True)
-class NodeCounters:
-    """What happened on this node (for the host's report and for tests)."""
+class DriveNode:
+    """The behaviour of one drive. Feed it with ``boot``, ``handle``, ``on_sync`` and ``tick``.
 
-    syncs: int = 0
-    tpdos_sent: int = 0
-    rpdos_received: int = 0
-    rpdo_length_errors: int = 0
-    rpdo_timeouts: int = 0
-    heartbeat_timeouts: int = 0
-    sdo_requests: int = 0
-    sdo_aborts: int = 0
-    emcy_sent: int = 0
-    malformed: int = 0
-    saturated: int = 0
-    torque_clamped: int = 0
-
-
-class DriveNode(PdoMixin, Cia402Mixin):
-    """The behaviour of one drive. Feed it with ``boot``, ``handle``, ``on_sync`` and ``tick``."""
+    Args:
+        node_id: CANopen node id (1..127).
+        od_path: the EDS (default: the hilbridge joint drive).
+        overrides: dictionary defaults replacing the EDS's, e.g. ``layout_overrides(...)``.
+        period_s: the SYNC period (s), for the velocity actual value 0x606C.
+        log: the logger (default ``firmware_sim.drive.node<id>``).
+    """
 
     def __init__(self, node_id: int, *, od_path: str | Path | None = None,
                  overrides: Mapping[tuple[int, int], Value] | None = None,
@@ -76,68 +71,47 @@ class DriveNode(PdoMixin, Cia402Mixin):
         self.period_s = period_s
         self.log = log or logging.getLogger(f"firmware_sim.drive.node{node_id}")
         self.store = ObjectStore(node_id, cached_dictionary(node_id, str(od_path) if od_path else None), overrides)
-        self.sdo = SdoServer(node_id, self.store)
         self.counters = NodeCounters()
-        pdo_rules.install(self.store)
-        st = self.store
-        st.validators[OD_MODES_OF_OPERATION] = self._check_mode
-        st.validators[OD_ERROR_HISTORY] = self._check_history
-        st.after_write[OD_ERROR_HISTORY] = lambda i, s, v: self._clear_history()
-        st.after_write[OD_CONTROLWORD] = lambda i, s, v: self._controlword_written()
-        st.after_write[OD_MODES_OF_OPERATION] = lambda i, s, v: st.set(OD_MODES_DISPLAY, 0, v)
-        st.after_write[OD_MOTOR_TORQUE_CMD] = lambda i, s, v: self._set_source(OD_MOTOR_TORQUE_CMD)
-        st.after_write[OD_TARGET_TORQUE] = lambda i, s, v: self._set_source(OD_TARGET_TORQUE)
-        st.after_write[OD_CONSUMER_HEARTBEAT] = lambda i, s, v: self._reset_consumer()
-        st.after_write[OD_PRODUCER_HEARTBEAT] = lambda i, s, v: setattr(self, "_hb_next_s", None)
-        st.after_write[OD_FAULT_INJECTION] = lambda i, s, v: self._pending_fault(int(v))
-        self.nmt_state = NmtState.BOOTUP
         self._out: list[Frame] = []
-        self._pdos: pdo_rules.CompiledPdos | None = None  # rebuilt when store.pdo_version moves
-        self._power_on()
+        emit = self._out.append
+        self.sdo = SdoServer(node_id, self.store)
+        self.nmt = NmtSlave(node_id, self.store, emit, self.counters, on_change=self._nmt_changed,
+                            on_reset=self._nmt_reset, on_heartbeat_lost=self._heartbeat_lost)
+        self.emcy = EmcyProducer(node_id, self.store, emit, self.counters, self.nmt)
+        self.axis = Cia402Axis(node_id, self.store, self.emcy, self.counters, self.log)
+        self.pdo = PdoEngine(self.store, emit, self.counters, self.emcy,
+                             on_controlword=self.axis.controlword_written,
+                             on_torque_command=self.axis.torque_command_written,
+                             on_comm_error=self.axis.comm_error)
+        self.store.after_write[OD_FAULT_INJECTION] = lambda i, s, v: self.axis.fault(int(v))
+        self._last_link_counts: int | None = None  # 0x6064 at the previous sample
 
-    # ------------------------------------------------------------------ state
-    def _power_on(self) -> None:
-        self.state = S.NOT_READY_TO_SWITCH_ON
-        self._prev_cw = 0
-        self._fault_code: int | None = None
-        self._torque_source = OD_MOTOR_TORQUE_CMD
-        self.applied_torque_nm = 0.0
-        self.internal_limit = False
-        self._last_link_counts: int | None = None
-        self._qs_fresh = False
-        self._reset_comm_state()
-        self._step402()  # transition 1: self-test is instantaneous
+    # ------------------------------------------------------------------ what the host reads
+    @property
+    def nmt_state(self) -> NmtState:
+        """The NMT state of the node."""
+        return self.nmt.state
 
-    def _reset_comm_state(self) -> None:
-        self.nmt_state = NmtState.BOOTUP
-        self.sdo.reset()
-        self._pending_rpdo: dict[int, bytes] = {}
-        self._rpdo_missed = 0
-        self._rpdo_armed = False
-        self._tpdo_sync_count = [0] * pdo_rules.N_PDOS
-        self._hb_next_s: float | None = None
-        self._reset_consumer()
+    @property
+    def state(self) -> Cia402State:
+        """The CiA 402 state of the axis."""
+        return self.axis.state
 
-    def _reset_consumer(self) -> None:
-        self._consumer_last_s: float | None = None  # armed by the first heartbeat heard
+    @property
+    def applied_torque_nm(self) -> float:
+        """The motor torque (N m) to apply over the present period."""
+        return self.axis.applied_torque_nm
 
-    def _emit(self, frame: Frame) -> None:
-        self._out.append(frame)
-
-    def _take(self) -> list[Frame]:
-        out, self._out = self._out, []
-        return out
+    @property
+    def internal_limit(self) -> bool:
+        """Whether the torque is limited by 0x6072 (statusword bit 11)."""
+        return self.axis.internal_limit
 
     # ------------------------------------------------------------------ entry points
     def boot(self, now_s: float) -> list[Frame]:
         """Initialisation done: send the boot-up message and enter pre-operational."""
-        self._boot()
+        self.nmt.boot()
         return self._take()
-
-    def _boot(self) -> None:
-        self._emit(codec.encode_heartbeat(self.node_id, NmtState.BOOTUP))
-        self.nmt_state = NmtState.PRE_OPERATIONAL
-        self._hb_next_s = None
 
     def handle(self, frame: Frame, now_s: float) -> list[Frame]:
         """React to one received frame (anything but SYNC, which goes to ``on_sync``)."""
@@ -150,119 +124,78 @@ class DriveNode(PdoMixin, Cia402Mixin):
 
     def tick(self, now_s: float) -> list[Frame]:
         """Time-driven work: heartbeat producer, heartbeat consumer, SDO timeout."""
-        if self.nmt_state is not NmtState.BOOTUP:
-            period_ms = int(self.store.get(OD_PRODUCER_HEARTBEAT))
-            if period_ms:
-                if self._hb_next_s is None or now_s >= self._hb_next_s:
-                    self._emit(codec.encode_heartbeat(self.node_id, self.nmt_state))
-                    self._hb_next_s = now_s + period_ms / 1000 if self._hb_next_s is None \
-                        else max(self._hb_next_s + period_ms / 1000, now_s)
-            entry = int(self.store.get(OD_CONSUMER_HEARTBEAT, 1))
-            if entry & 0xFFFF and self._consumer_last_s is not None and now_s - self._consumer_last_s > (entry & 0xFFFF) / 1000:
-                self._consumer_last_s = None
-                self.counters.heartbeat_timeouts += 1
-                self._comm_error(EmcyCode.HEARTBEAT_LOST, f"master heartbeat lost (node {(entry >> 16) & 0x7F})")
+        self.nmt.tick(now_s)
         frame = self.sdo.tick(now_s)
         if frame is not None:
-            self._emit(frame)
+            self._out.append(frame)
         return self._take()
 
     def on_sync(self, sample: JointSample | None, now_s: float) -> list[Frame]:
         """A SYNC: store the sample, apply RPDOs, check the RPDO timeout, send due TPDOs."""
         self.counters.syncs += 1
         if sample is not None:
-            self._store_sample(sample)
-        if self.nmt_state is NmtState.OPERATIONAL:
-            applied = False
-            for k, data in sorted(self._pending_rpdo.items()):
-                self._apply_rpdo(k, data)
-                applied = True
-            self._pending_rpdo.clear()
-            if applied:
-                self._rpdo_armed, self._rpdo_missed = True, 0
-            elif self._rpdo_armed:
-                self._rpdo_missed += 1
-                allowed = int(self.store.get(OD_RPDO_MAX_MISSED))
-                if allowed and self._rpdo_missed > allowed:
-                    self._rpdo_armed = False
-                    self.counters.rpdo_timeouts += 1
-                    self._comm_error(EmcyCode.RPDO_TIMEOUT, f"no RPDO for {self._rpdo_missed} SYNC cycles")
-        self._step402(sync=True)
-        self._update_torque()
-        if self.nmt_state is NmtState.OPERATIONAL:
-            self._send_tpdos()
-        self._qs_fresh = False
+            self._last_link_counts = store_sample(self.store, sample, self.counters, period_s=self.period_s,
+                                                  previous_link_counts=self._last_link_counts)
+        self.pdo.apply_at_sync()
+        self.axis.on_sync()
+        self.pdo.transmit_at_sync()
         return self._take()
 
     def inject_fault(self, code: int = EmcyCode.GENERIC) -> list[Frame]:
         """Fault injection (also reachable by SDO write of 0x2011): a drive fault with ``code``."""
-        self._pending_fault(code)
+        self.axis.fault(code)
         return self._take()
 
     def listens_to(self, cob_id: int) -> bool:
         """Whether a frame with this COB-ID concerns this node (NMT, its SDO, heartbeats, its RPDOs)."""
         if cob_id == 0x000 or cob_id == 0x600 + self.node_id or (cob_id & 0x780 == 0x700 and cob_id != 0x700):
             return True
-        return cob_id in self._pdo_plan().rx_by_cob
+        return self.pdo.listens_to(cob_id)
 
-    # ------------------------------------------------------------------ frame dispatch
+    # ------------------------------------------------------------------ wiring
+    def _take(self) -> list[Frame]:
+        out = self._out.copy()  # the parts hold self._out.append: keep the list itself
+        self._out.clear()
+        return out
+
     def _handle(self, frame: Frame, now_s: float) -> None:
-        cob, n = frame.cob_id, self.node_id
+        cob, nmt = frame.cob_id, self.nmt
         if cob == 0x000:
-            command, target = codec.decode_nmt(frame)
-            if target in (0, n):
-                self._nmt(command, now_s)
+            nmt.on_command(frame)
             return
-        if self.nmt_state is NmtState.STOPPED:
+        if nmt.state is NmtState.STOPPED:  # only NMT and error control in stopped
             if cob & 0x780 == FunctionCode.HEARTBEAT:
-                self._heartbeat_in(frame, now_s)
+                nmt.on_heartbeat(frame, now_s)
             return
-        if cob == FunctionCode.SDO_RX + n:
+        if cob == FunctionCode.SDO_RX + self.node_id:
             self.counters.sdo_requests += 1
             before = self.sdo.aborts_sent
             response = self.sdo.handle_frame(frame, now_s)
             self.counters.sdo_aborts += self.sdo.aborts_sent - before
             if response is not None:
-                self._emit(response)
+                self._out.append(response)
             return
         if cob & 0x780 == FunctionCode.HEARTBEAT and cob != 0x700:
-            self._heartbeat_in(frame, now_s)
+            nmt.on_heartbeat(frame, now_s)
             return
-        if self.nmt_state is NmtState.OPERATIONAL:
-            r = self._pdo_plan().rx_by_cob.get(cob)
-            if r is not None:
-                self._rpdo_in(r, frame)
+        self.pdo.receive(frame)
 
-    def _heartbeat_in(self, frame: Frame, now_s: float) -> None:
-        node, state = codec.decode_heartbeat(frame)
-        entry = int(self.store.get(OD_CONSUMER_HEARTBEAT, 1))
-        if entry & 0xFFFF and (entry >> 16) & 0x7F == node and state is not NmtState.BOOTUP:
-            self._consumer_last_s = now_s
-
-    def _nmt(self, command: NmtCommand, now_s: float) -> None:
-        if command is NmtCommand.START:
-            self.nmt_state = NmtState.OPERATIONAL
-            self._rpdo_armed, self._rpdo_missed = False, 0
-        elif command is NmtCommand.STOP:
-            self._leave_operational()
-            self.nmt_state = NmtState.STOPPED
-            self._connection_lost()  # a stopped node can no longer be commanded
-        elif command is NmtCommand.PRE_OPERATIONAL:
-            self._leave_operational()
-            self.nmt_state = NmtState.PRE_OPERATIONAL
-        elif command is NmtCommand.RESET_NODE:
-            self.store.restore()
-            self._power_on()
-            self._boot()
-        else:  # reset communication: only the communication area 0x1000..0x1FFF
-            self.store.restore(lambda index: 0x1000 <= index <= 0x1FFF)
-            self._reset_comm_state()
-            self._boot()
-
-    def _leave_operational(self) -> None:
+    def _nmt_changed(self, old: NmtState, new: NmtState) -> None:
+        if new is NmtState.OPERATIONAL:
+            self.pdo.start()
+            return
         # PDOs stop: a torque commanded by the last RPDO must not stay applied
-        self._pending_rpdo.clear()
-        if self._torque_source == OD_MOTOR_TORQUE_CMD:
-            self.store.set(OD_MOTOR_TORQUE_CMD, 0, 0)
-        self.store.set(OD_TARGET_TORQUE, 0, 0)
-        self._update_torque()
+        self.pdo.stop()
+        self.axis.drop_commands()
+        if new is NmtState.STOPPED:
+            self.axis.connection_lost()  # a stopped node can no longer be commanded
+
+    def _nmt_reset(self, application: bool) -> None:
+        self.sdo.reset()
+        self.pdo.reset()
+        if application:
+            self.axis.power_on()
+            self._last_link_counts = None
+
+    def _heartbeat_lost(self, why: str) -> None:
+        self.axis.comm_error(EmcyCode.HEARTBEAT_LOST, why)
