@@ -41,7 +41,8 @@ from hilbridge.protocol.frames import Frame, from_message, to_message
 from hilbridge.signals import DriveMeasurements
 
 from .fault_hooks import FaultHooks
-from .node import DriveNode, JointSample, layout_overrides
+from .node import DriveNode, layout_overrides
+from .sample import JointSample, joint_samples
 
 #: COB-ID function codes whose node id is the low 7 bits (EMCY, SDO server -> client, heartbeat)
 _NODE_TX_FUNCTIONS = (0x080, 0x580, 0x700)
@@ -188,7 +189,7 @@ class DriveHost:
                 except Exception as err:  # noqa: BLE001 - the timer must survive any bug
                     self._error(f"node {node.node_id} tick raised {err!r}")
         if self.clock == "realtime" and self.tick_s is None and self._plant_t0_s is not None:
-            for _ in range(self._plant_steps_due(now)):
+            for _ in range(self._plant_steps_due(now, catch_up=True)):
                 self._advance_plant()
 
     def __enter__(self) -> DriveHost:
@@ -287,10 +288,7 @@ class DriveHost:
         try:
             with self._plant_lock:
                 m = self.plant.sense()
-            q, theta, tau_j, dtau = (np.asarray(a, dtype=float).tolist() for a in (
-                m.link_position_rad, m.motor_position_rad, m.joint_torque_nm, m.joint_torque_rate_nm_per_s))
-            for j in range(len(self.node_ids)):
-                samples[j] = JointSample(q[j], theta[j], tau_j[j], dtau[j])
+            samples[:] = joint_samples(m, len(self.node_ids))
         except Exception as err:  # noqa: BLE001 - a broken plant is a drive hardware fault, not a crash
             self.counters.plant_errors += 1
             self._error(f"plant.sense() failed: {err!r}")
@@ -342,13 +340,14 @@ class DriveHost:
             self.counters.plant_errors += 1
             self._error(f"plant.advance() failed: {err!r}")
 
-    def _plant_steps_due(self, now: float) -> int:
+    def _plant_steps_due(self, now: float, *, catch_up: bool = False) -> int:
         """Realtime: how many plant steps are due at ``now`` (steps at t0 + k * period_s, the
-        first at start). Far behind (over 10 periods): one step, counted as an overrun, and the
-        schedule restarts from now rather than catching up."""
+        first at start). The plant thread, far behind (over 10 periods): one step, counted as an
+        overrun, and the schedule restarts from now rather than catching up; ``tick()`` on a
+        caller's clock (``catch_up``) makes every step due, since the caller chose the time."""
         assert self._plant_t0_s is not None
         due = int((now - self._plant_t0_s) // self.period_s) + 1 - self._plant_k
-        if due > 10:
+        if due > 10 and not catch_up:
             self.counters.overruns += 1
             self._plant_t0_s, self._plant_k = now, 1
             return 1

@@ -5,8 +5,8 @@ from __future__ import annotations
 import threading
 import uuid
 
-import can
 import pytest
+from can.interfaces.virtual import VirtualBus
 
 from firmware_sim.drive import DriveNode
 from hilbridge.protocol.frames import Frame
@@ -47,19 +47,32 @@ def script(node) -> Script:
     return Script(node)
 
 
+class TrackedBus(VirtualBus):
+    """python-can's virtual bus that remembers whether it was shut down (python-can keeps that
+    in a private attribute, so the tests keep their own)."""
+
+    def __init__(self, channel: str):
+        super().__init__(channel=channel, receive_own_messages=False)
+        self.shut_down = False
+
+    def shutdown(self) -> None:
+        self.shut_down = True
+        super().shutdown()
+
+
 @pytest.fixture
 def make_bus(request):
     """Virtual buses with a channel unique to the test; fails the test if one is left open."""
-    buses: list[can.BusABC] = []
+    buses: list[TrackedBus] = []
     channel = f"test-{request.node.name}-{uuid.uuid4().hex[:8]}"
 
-    def make() -> can.BusABC:
-        bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+    def make() -> TrackedBus:
+        bus = TrackedBus(channel)
         buses.append(bus)
         return bus
 
     yield make
-    left = [b for b in buses if not getattr(b, "_is_shutdown", False)]
+    left = [b for b in buses if not b.shut_down]
     for b in left:
         b.shutdown()
     assert not left, f"{len(left)} bus(es) left open"

@@ -1,76 +1,36 @@
-"""DriveHost on python-can's virtual bus with a tiny fake plant; fault injection."""
+"""DriveHost on python-can's virtual bus with a tiny fake plant, on a fake clock: lockstep and
+realtime, heartbeats and timeouts exact in simulated time, fault injection, bad frames."""
 
 from __future__ import annotations
 
-import time
+import threading
 
-import can
 import numpy as np
 import pytest
+import can
 
 from firmware_sim.drive import DriveHost
+from hilbridge.errors import ConfigError
 from hilbridge.protocol import codec, pdo
 from hilbridge.protocol.constants import NmtCommand
-from hilbridge.protocol.frames import Frame, from_message, to_message
-from hilbridge.signals import DriveMeasurements
+from hilbridge.protocol.frames import Frame
+
+from .host_rig import WAIT_S, FakeClock, FakePlant, Peer
 
 NODES = (1, 2, 3)
-
-
-class FakePlant:
-    """Each joint integrates its torque: q += tau * dt (so the applied torques are visible)."""
-
-    def __init__(self, n: int, *, fail: bool = False):
-        self.n_joints = n
-        self.q = np.zeros(n)
-        self.advances: list[np.ndarray] = []
-        self.fail = fail
-
-    def sense(self) -> DriveMeasurements:
-        if self.fail:
-            raise RuntimeError("sensor cable unplugged")
-        return DriveMeasurements(self.q.copy(), self.q.copy(), 0.01 * np.arange(self.n_joints), np.zeros(self.n_joints))
-
-    def advance(self, motor_torque_nm: np.ndarray, period_s: float) -> None:
-        self.advances.append(np.array(motor_torque_nm, dtype=float))
-        self.q += np.asarray(motor_torque_nm) * period_s
-
-
-class Peer:
-    """The master's side of the bus, frame-level."""
-
-    def __init__(self, bus: can.BusABC):
-        self.bus = bus
-
-    def send(self, frame: Frame) -> None:
-        self.bus.send(to_message(frame))
-
-    def recv_all(self, wait_s: float = 0.1) -> list[Frame]:
-        out, deadline = [], time.monotonic() + wait_s
-        while (left := deadline - time.monotonic()) > 0:
-            msg = self.bus.recv(timeout=left)
-            if msg is not None:
-                out.append(from_message(msg))
-        return out
-
-    def expect(self, pred, wait_s: float = 1.0) -> Frame:
-        deadline = time.monotonic() + wait_s
-        while (left := deadline - time.monotonic()) > 0:
-            msg = self.bus.recv(timeout=left)
-            if msg is not None and pred(f := from_message(msg)):
-                return f
-        raise AssertionError("expected frame did not arrive")
-
-    def sdo(self, node: int, frame: Frame) -> Frame:
-        self.send(frame)
-        return self.expect(lambda f: f.cob_id == 0x580 + node)
+HB_PERIOD_MS = 100
 
 
 @pytest.fixture
-def rig(make_bus):
+def clock() -> FakeClock:
+    return FakeClock(100.0)
+
+
+@pytest.fixture
+def rig(make_bus, clock):
     plant = FakePlant(len(NODES))
     drive_bus, master_bus = make_bus(), make_bus()
-    host = DriveHost(drive_bus, plant, NODES, 0.001)
+    host = DriveHost(drive_bus, plant, NODES, 0.001, tick_s=None, time_fn=clock)
     peer = Peer(master_bus)
     with host:
         yield host, plant, peer
@@ -81,31 +41,38 @@ def rig(make_bus):
 def enable_all(peer):
     for n in NODES:
         for cw in (0x06, 0x07, 0x0F):
-            assert peer.sdo(n, codec.sdo_download_expedited(n, 0x6040, 0, bytes((cw, 0)))).data[0] == 0x60
+            peer.write(n, 0x6040, 0, bytes((cw, 0)))
 
 
-def test_bootup_on_start(make_bus):
+def heartbeats(frames, node):
+    return [f for f in frames if f.cob_id == 0x700 + node]
+
+
+def test_bootup_on_start(make_bus, clock):
     drive_bus, master_bus = make_bus(), make_bus()
-    with DriveHost(drive_bus, FakePlant(3), NODES, 0.001):
-        got = Peer(master_bus).recv_all(0.1)
-    assert [f for f in got if f.cob_id & 0x780 == 0x700] == [Frame(0x701, b"\0"), Frame(0x702, b"\0"), Frame(0x703, b"\0")]
+    peer = Peer(master_bus)
+    with DriveHost(drive_bus, FakePlant(3), NODES, 0.001, tick_s=None, time_fn=clock):
+        got = peer.drain()  # the boot-ups are sent by start() itself
+        assert got == [Frame(0x701, b"\0"), Frame(0x702, b"\0"), Frame(0x703, b"\0")]
+        assert peer.settle() == []  # and nothing else, without a tick
     drive_bus.shutdown()
     master_bus.shutdown()
 
 
 def test_lockstep_cycle(rig):
     host, plant, peer = rig
-    peer.recv_all(0.05)
+    peer.drain()
     peer.send(codec.encode_nmt(NmtCommand.START, 0))
     enable_all(peer)
     rpdos = [Frame(0x201, pdo.pack(pdo.RPDO_PAIR_FIRST, [100, 0x0F])[:4] + pdo.pack(pdo.RPDO_PAIR_SECOND, [-200, 0x0F])[4:]),
              Frame(0x203, pdo.pack(pdo.RPDO_SINGLE, [50, 0x0F]))]
     for f in rpdos:
         peer.send(f)
-    time.sleep(0.05)
-    assert plant.advances == []  # lockstep: nothing moves without SYNC
+    assert peer.settle() == []
+    assert plant.advances == []  # lockstep: nothing moves without SYNC, the RPDOs wait for it
+    np.testing.assert_array_equal(host.applied_torque_nm, [0.0, 0.0, 0.0])
     peer.send(codec.encode_sync())
-    got = peer.recv_all(0.1)
+    got = peer.settle()
     assert sorted(f.cob_id for f in got) == [0x181, 0x182, 0x183, 0x281, 0x282, 0x283]
     assert len(plant.advances) == 1
     np.testing.assert_allclose(plant.advances[0], [1.0, -2.0, 0.5])
@@ -117,7 +84,7 @@ def test_lockstep_cycle(rig):
 
 def test_faults_never_crash_the_host(rig):
     host, plant, peer = rig
-    peer.recv_all(0.05)
+    peer.drain()
     bus = peer.bus
     bus.send(can.Message(arbitration_id=0x1FFFFFFF, is_extended_id=True, data=b"\x01"))  # 29-bit
     bus.send(can.Message(arbitration_id=0x601, is_extended_id=False, is_remote_frame=True))  # RTR
@@ -126,9 +93,10 @@ def test_faults_never_crash_the_host(rig):
     peer.send(Frame(0x080, b"\x01\x02"))  # SYNC with 2 bytes
     peer.send(Frame(0x123, b"\x00"))  # foreign
     peer.send(codec.sdo_upload_request(9, 0x1000, 0))  # SDO to a missing node: no answer
-    assert [f for f in peer.recv_all(0.2) if f.cob_id == 0x589] == []
+    assert peer.settle() == []  # nothing answered any of them
     assert host.counters.foreign == 2
     assert host.counters.malformed == 5
+    assert plant.advances == []  # the bad SYNC did not step the plant
     # mid-transfer abort, then the server still answers
     peer.sdo(1, codec.sdo_upload_request(1, 0x1008, 0))
     peer.send(codec.sdo_abort(1, 0x1008, 0, 0x05040000, from_server=False))
@@ -137,15 +105,15 @@ def test_faults_never_crash_the_host(rig):
     assert not host.counters.errors
 
 
-def test_plant_failure_faults_the_drives(make_bus):
+def test_plant_failure_faults_the_drives(make_bus, clock):
     drive_bus, master_bus = make_bus(), make_bus()
     plant = FakePlant(3, fail=True)
     peer = Peer(master_bus)
-    with DriveHost(drive_bus, plant, NODES, 0.001) as host:
-        peer.recv_all(0.05)
+    with DriveHost(drive_bus, plant, NODES, 0.001, tick_s=None, time_fn=clock) as host:
+        peer.drain()
         peer.send(codec.encode_nmt(NmtCommand.START, 0))
         peer.send(codec.encode_sync())
-        emcy = [codec.decode_emcy(f) for f in peer.recv_all(0.2) if 0x081 <= f.cob_id <= 0x0FF]
+        emcy = [codec.decode_emcy(f) for f in peer.settle() if 0x081 <= f.cob_id <= 0x0FF]
         assert sorted(e.node_id for e in emcy) == [1, 2, 3] and {e.code for e in emcy} == {0x5000}
         assert host.counters.plant_errors == 1
         assert all(n.state.name == "FAULT" for n in host.nodes.values())
@@ -153,36 +121,164 @@ def test_plant_failure_faults_the_drives(make_bus):
     master_bus.shutdown()
 
 
-def test_heartbeat_producer_over_bus(rig):
-    host, plant, peer = rig
-    peer.sdo(2, codec.sdo_download_expedited(2, 0x1017, 0, (20).to_bytes(2, "little")))
-    got = [f for f in peer.recv_all(0.15) if f.cob_id == 0x702]
-    assert 4 <= len(got) <= 9 and all(f.data == b"\x7f" for f in got)
+# ---------------------------------------------------------------------- time, on the fake clock
+def test_heartbeat_producer_exact_on_fake_clock(rig, clock):
+    host, _, peer = rig
+    peer.write(2, 0x1017, 0, HB_PERIOD_MS.to_bytes(2, "little"))
+    peer.drain()
+    t0 = clock.now_s
+    host.tick()  # the first heartbeat goes at once
+    assert [f.data for f in heartbeats(peer.settle(), 2)] == [b"\x7f"]
+    # Tick every ms, half a ms after the whole ms: float rounding of the due times (100 ms is
+    # not a binary fraction) cannot move a heartbeat from one tick to the next.
+    sent_at_ms = []
+    for i in range(5 * HB_PERIOD_MS + 50):
+        clock.set(t0 + (i + 0.5) / 1000)
+        host.tick()
+        got = heartbeats(peer.drain(), 2)
+        assert [f.data for f in got] in ([], [b"\x7f"]), i
+        sent_at_ms += [i] * len(got)
+    # after advancing k x 100 ms: exactly k more heartbeats, each in the first tick after its time
+    assert sent_at_ms == [100, 200, 300, 400, 500]
+    assert all(heartbeats(peer.settle(), n) == [] for n in (1, 3))  # the others have 0x1017 = 0
 
 
-def test_master_heartbeat_loss_over_bus(rig):
-    host, plant, peer = rig
-    n = 1
-    peer.sdo(n, codec.sdo_download_expedited(n, 0x6007, 0, (3).to_bytes(2, "little")))
-    peer.sdo(n, codec.sdo_download_expedited(n, 0x1016, 1, ((127 << 16) | 30).to_bytes(4, "little")))
+def test_heartbeat_producer_one_heartbeat_after_a_late_tick(rig, clock):
+    host, _, peer = rig
+    peer.write(1, 0x1017, 0, HB_PERIOD_MS.to_bytes(2, "little"))
+    host.tick()
+    peer.drain()
+    clock.advance(0.35)  # three and a half periods without a tick
+    host.tick()
+    assert len(heartbeats(peer.settle(), 1)) == 1  # one, not a burst of three
+    for _ in range(3):  # and the schedule goes on: one per period
+        clock.advance(HB_PERIOD_MS / 1000)
+        host.tick()
+        assert len(heartbeats(peer.settle(), 1)) == 1
+
+
+def test_master_heartbeat_loss_exact_on_fake_clock(rig, clock):
+    host, _, peer = rig
+    n, consumer_ms = 1, 30
+    peer.write(n, 0x6007, 0, (3).to_bytes(2, "little"))  # quick stop on connection loss
+    peer.write(n, 0x1016, 1, ((127 << 16) | consumer_ms).to_bytes(4, "little"))
     for cw in (0x06, 0x07, 0x0F):
-        peer.sdo(n, codec.sdo_download_expedited(n, 0x6040, 0, bytes((cw, 0))))
+        peer.write(n, 0x6040, 0, bytes((cw, 0)))
+    clock.advance(10.0)
+    host.tick()
+    assert peer.settle() == []  # no heartbeat heard yet: the consumer is not armed
     peer.send(codec.encode_heartbeat(127, 5))
-    e = peer.expect(lambda f: f.cob_id == 0x081, wait_s=0.5)
+    assert peer.settle() == []  # handled at this fake instant
+    t_hb = clock.now_s
+    for dt_ms in (1, 10, 29, 29.95):  # before the consumer time: nothing
+        clock.set(t_hb + dt_ms / 1000)
+        host.tick()
+        assert peer.settle() == [], dt_ms
+    assert host.nodes[n].state.name == "OPERATION_ENABLED"
+    clock.set(t_hb + 0.03005)  # the first tick after it: the EMCY
+    host.tick()
+    (e,) = [f for f in peer.settle() if f.cob_id == 0x080 + n]
     assert codec.decode_emcy(e).code == 0x8130
-    assert host.nodes[1].state.name == "QUICK_STOP_ACTIVE"
+    assert host.nodes[n].state.name == "QUICK_STOP_ACTIVE"
+    assert host.nodes[n].counters.heartbeat_timeouts == 1
+    clock.advance(1.0)
+    host.tick()
+    assert peer.settle() == []  # once, until the master's heartbeat is heard again
 
 
-def test_realtime_clock_advances_without_sync(make_bus):
+def test_sdo_server_timeout_exact_on_fake_clock(rig, clock):
+    host, _, peer = rig
+    r = peer.sdo(1, codec.sdo_upload_request(1, 0x1008, 0))  # device name: segmented
+    assert codec.decode_sdo(r).kind.name == "UPLOAD_INITIATE_RESPONSE" and not codec.decode_sdo(r).expedited
+    t0 = clock.now_s
+    clock.set(t0 + 1.0)  # the server's timeout: 1 s idle
+    host.tick()
+    assert peer.settle(2) == []
+    clock.set(t0 + 1.001)
+    host.tick()
+    (abort,) = peer.settle(2)
+    assert abort == codec.sdo_abort(1, 0x1008, 0, 0x05040000, from_server=True)
+
+
+def test_realtime_clock_advances_without_sync(make_bus, clock):
     drive_bus, master_bus = make_bus(), make_bus()
     plant = FakePlant(3)
-    with DriveHost(drive_bus, plant, NODES, 0.002, clock="realtime"):
-        time.sleep(0.1)
-        Peer(master_bus).send(codec.encode_sync())
-        time.sleep(0.02)
-    assert 20 <= len(plant.advances) <= 70
+    period_s = 0.002
+    with DriveHost(drive_bus, plant, NODES, period_s, clock="realtime", tick_s=None, time_fn=clock) as host:
+        t0 = clock.now_s
+        peer = Peer(master_bus)
+        assert plant.advances == []  # steps only in tick() without the plant thread
+        # steps at t0 + k * period (the first at start): ticks half a period off the step times
+        clock.set(t0 + 0.099)
+        host.tick()
+        assert len(plant.advances) == 50
+        for k in range(50, 60):
+            clock.set(t0 + (k + 0.5) * period_s)
+            host.tick()
+            assert len(plant.advances) == k + 1
+        peer.send(codec.encode_sync())  # SYNC only samples in realtime
+        peer.settle()
+        assert len(plant.advances) == 60
+        assert host.counters.syncs == 1 and host.counters.overruns == 0
+        clock.advance(1.0)  # tick() on the caller's clock: every step due, none skipped
+        host.tick()
+        assert len(plant.advances) == 560 and host.counters.overruns == 0
     drive_bus.shutdown()
     master_bus.shutdown()
+
+
+def wait_until(cond, what: str) -> None:
+    """A bounded wait for something a thread must do (fails after WAIT_S, measures nothing)."""
+    done = threading.Event()
+    for _ in range(int(WAIT_S / 0.001)):
+        if cond():
+            return
+        done.wait(0.001)
+    raise AssertionError(f"{what}: not within {WAIT_S} s")
+
+
+def test_realtime_plant_thread_skips_when_far_behind(make_bus, clock):
+    """The plant thread on a fake clock: it steps only when the clock moves, and far behind it
+    steps once and counts an overrun instead of catching up."""
+    drive_bus = make_bus()
+    plant = FakePlant(3)
+    period_s = 0.002
+    with DriveHost(drive_bus, plant, NODES, period_s, clock="realtime", time_fn=clock) as host:
+        wait_until(lambda: len(plant.advances) == 1, "the first step at start")
+        clock.advance(1.0)
+        wait_until(lambda: host.counters.overruns == 1, "the overrun")
+        assert len(plant.advances) == 2
+        clock.advance(1.5 * period_s)  # half a period off the step time (float rounding)
+        wait_until(lambda: len(plant.advances) == 3, "the next step")
+        clock.advance(period_s / 4)
+        host.tick()  # a tick from the test does not step the plant while the thread does
+        assert len(plant.advances) == 3 and host.counters.overruns == 1
+    drive_bus.shutdown()
+
+
+# ---------------------------------------------------------------------- the live timer thread
+def test_timer_thread_ticks_on_the_wall_clock(make_bus):
+    """Without tick_s=None a thread calls tick(): a 10 ms heartbeat comes, again and again. Only
+    that it comes is checked (bounded waits), not how many fit in some time."""
+    drive_bus, master_bus = make_bus(), make_bus()
+    peer = Peer(master_bus)
+    with DriveHost(drive_bus, FakePlant(3), NODES, 0.001, tick_s=0.002):
+        peer.write(3, 0x1017, 0, (10).to_bytes(2, "little"))
+        for _ in range(3):
+            peer.expect(lambda f: f == Frame(0x703, b"\x7f"), wait_s=WAIT_S)
+    drive_bus.shutdown()
+    master_bus.shutdown()
+
+
+def test_stop_joins_every_thread(make_bus):
+    drive_bus = make_bus()
+    before = set(threading.enumerate())
+    host = DriveHost(drive_bus, FakePlant(3), NODES, 0.002, clock="realtime").start()
+    assert {t.name for t in set(threading.enumerate()) - before} >= {"drive-tick", "drive-plant"}
+    host.stop()
+    host.stop()  # idempotent
+    assert not [t for t in threading.enumerate() if t not in before and t.is_alive()]
+    drive_bus.shutdown()
 
 
 def test_bad_arguments(make_bus):
@@ -191,4 +287,6 @@ def test_bad_arguments(make_bus):
         DriveHost(bus, FakePlant(2), NODES, 0.001)
     with pytest.raises(ValueError, match="clock"):
         DriveHost(bus, FakePlant(3), NODES, 0.001, clock="fast")
+    with pytest.raises(ConfigError, match="tick_s"):
+        DriveHost(bus, FakePlant(3), NODES, 0.001, tick_s=0.0)
     bus.shutdown()
