@@ -64,7 +64,7 @@ def build(cls: type, data: Any, *, path: str, key: str = "") -> Any:
 
 def _convert(tp: Any, value: Any, path: str, key: str) -> Any:
     origin = get_origin(tp)
-    if dataclasses.is_dataclass(tp):
+    if isinstance(tp, type) and dataclasses.is_dataclass(tp):
         return _build_dataclass(tp, value, path, key)
     if origin in (typing.Union, types.UnionType):
         args = get_args(tp)

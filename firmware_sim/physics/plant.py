@@ -129,5 +129,6 @@ class FlexibleJointPlant:
         tau_dot = self.joint_torque_rate()
         st = self.state
         if self.sensors is None:
-            return DriveMeasurements(st.q, st.theta, tau, tau_dot)
+            return DriveMeasurements(link_position_rad=st.q, motor_position_rad=st.theta, joint_torque_nm=tau,
+                                     joint_torque_rate_nm_per_s=tau_dot)
         return self.sensors.sample(st, tau, tau_dot)

@@ -199,4 +199,4 @@ def step(params: ControllerParams, state: ControllerState, meas: DriveMeasuremen
     new_state = replace(state, p_hat=p_hat, q_fine_prev=q_fine, v_est=v_est, cycle=k + 1)
     info = StepInfo(s=s, q_error=e, v_est=v_est, tau_d=tau_d, torque_clamped=tau_cmd != tau_m,
                     desired_clamped=desired_clamped, adapting=adapting)
-    return DriveCommands(tau_cmd), new_state, info
+    return DriveCommands(motor_torque_nm=tau_cmd), new_state, info

@@ -59,15 +59,16 @@ def write_figures(out: Path, traj: SumOfSines, results: dict[str, RunResult], ro
         names.append(_plot_s(results["adaptive"], "Fig. 4: tracking error s with adaptation (same scale as fig. 3)",
                              out / "fig4_s_adaptive.png", ylim, robot.joint_names))
         res = results["adaptive"]
-        fig, axes = plt.subplots(1, res.p_hat.shape[1], figsize=(10, 3.2))
-        for i, ax in enumerate(np.atleast_1d(axes)):
+        fig, grid = plt.subplots(1, res.p_hat.shape[1], figsize=(10, 3.2), squeeze=False)
+        axes = grid[0]
+        for i, ax in enumerate(axes):
             ax.plot(res.t, res.p_hat[:, i], label="estimate")
             ax.axhline(robot.p_true_unknown[i], color="k", ls="--", lw=0.8, label="true")
             unit = {"m": "kg"}.get(robot.unknown_names[i], "kg m" if robot.unknown_names[i].startswith("mc") else "kg m²")
             ax.set_title(f"{robot.unknown_names[i]} ({unit})")
             ax.set_xlabel("t (s)")
             ax.grid(alpha=0.3)
-        np.atleast_1d(axes)[0].legend()
+        axes[0].legend()
         fig.suptitle("Fig. 5: evolution of p_hat_unknown")
         names.append(_save(fig, out / "fig5_p_hat.png"))
     if "baseline" in results:

@@ -77,6 +77,9 @@ class ObjectInfo:
             return value
         if isinstance(value, str):
             return value.encode("ascii")
+        if self.bit_length is None:
+            raise ProtocolError(f"object 0x{self.index:04X}:{self.sub:02X} ({self.name}) has no fixed size: "
+                                f"give its value as bytes, not the integer {value}")
         return value.to_bytes(self.bit_length // 8, "little", signed=self.signed)
 
     def decode(self, data: bytes) -> int | str | bytes:
@@ -89,6 +92,8 @@ class ObjectInfo:
 
 
 def _info(var: ODVariable) -> ObjectInfo:
+    if var.data_type is None:  # canopen's EDS reader always sets it; a hand-built dictionary may not
+        raise ProtocolError(f"object 0x{var.index:04X}:{var.subindex:02X} ({var.qualname}) has no data type")
     bits = len(var) if var.fixed_size else None
     default = var.default
     if default is None and var.data_type in datatypes.INTEGER_TYPES:
