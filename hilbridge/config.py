@@ -14,7 +14,9 @@ from pathlib import Path
 from typing import Literal
 
 from hilbridge.configio import build, read_yaml
-from hilbridge.errors import ConfigError
+from hilbridge.errors import ConfigError, ProtocolError
+from hilbridge.protocol import busload, pdo
+from hilbridge.protocol.pdo import NodePdos
 from hilbridge.resources import package_path
 
 Vec3 = tuple[float, float, float]
@@ -135,11 +137,16 @@ class SensorsConfig:
     torque_rate_filter_hz: float = 200.0
     """Cut-off of the drive's first-order low-pass on the differentiated torque signal."""
     seed: int = 1
+    motor_torque_constant_nm_per_a: float = 17.6
+    """Motor torque per ampere at the link side (gear included): the current sensor reads
+    i = tau_m / k_t (0x6078). Assumed: 0x6076 rated torque 176 N m at 0x6075 rated current 10 A."""
+    motor_current_noise_a: float = 0.0
 
     def _validate(self) -> None:
         for name in ("link_encoder_resolution_rad", "motor_encoder_resolution_rad", "torque_resolution_nm",
-                     "link_encoder_noise_rad", "motor_encoder_noise_rad", "torque_noise_nm"):
+                     "link_encoder_noise_rad", "motor_encoder_noise_rad", "torque_noise_nm", "motor_current_noise_a"):
             _nonnegative(name, getattr(self, name))
+        _positive("motor_torque_constant_nm_per_a", self.motor_torque_constant_nm_per_a)
         _positive("torque_rate_filter_hz", self.torque_rate_filter_hz)
 
 
@@ -209,6 +216,42 @@ class ExperimentConfig:
 
 
 @dataclass(frozen=True)
+class NodePdoConfig:
+    """The TPDOs of one node where it differs from ``bus.pdo.tpdos``."""
+
+    node_id: int
+    tpdos: tuple[tuple[str, ...], ...]
+
+
+@dataclass(frozen=True)
+class PdoLayoutConfig:
+    """Which cyclic signals each drive sends, in which TPDO (names of the signal table,
+    ``hilbridge.protocol.signal_table``; e.g. ``motor_current_a`` is optional).
+
+    Empty ``tpdos``: the table's default layout (TPDO1 link position, motor position, joint torque;
+    TPDO2 torque rate, statusword). The layout is checked on load: known names, at most 4 TPDOs of
+    at most 64 bits, every signal the controller needs carried once, and the worst-case bus load
+    within ``load_limit_percent`` of the configured bit rate at the control rate (not checked on
+    interfaces without a bit rate: virtual, udp_multicast).
+    """
+
+    tpdos: tuple[tuple[str, ...], ...] = ()
+    nodes: tuple[NodePdoConfig, ...] = ()
+    shared_rpdo: bool = True
+    """Pairs of joints share one 8-byte RPDO by dummy mapping (CiA 301); false: one RPDO per joint."""
+    load_limit_percent: float = 70.0
+
+    def _validate(self) -> None:
+        _positive("load_limit_percent", self.load_limit_percent)
+        if self.load_limit_percent > 100:
+            raise ValueError(f"load_limit_percent must be <= 100, got {self.load_limit_percent}")
+
+
+#: python-can interfaces that have no bit rate (the bus-load budget does not apply to them)
+UNTIMED_INTERFACES = ("virtual", "udp_multicast")
+
+
+@dataclass(frozen=True)
 class BusConfig:
     """Where the drives are: any python-can interface. ``virtual`` runs everything in-process."""
 
@@ -231,6 +274,7 @@ class BusConfig:
     """A joint whose TPDOs miss this many cycles in a row stops the run (a single miss holds the
     previous command for one cycle, is counted, and the controller skips that sample)."""
     heartbeat_period_s: float = 0.1
+    pdo: PdoLayoutConfig = field(default_factory=PdoLayoutConfig)
 
     def _validate(self) -> None:
         for nid in self.node_ids:
@@ -282,6 +326,37 @@ class HilConfig:
         if self.bus.node_ids and len(self.bus.node_ids) != n:
             raise ConfigError(f"must have one node id per joint ({n}), got {len(self.bus.node_ids)}",
                               path=self.source_path, key="bus.node_ids")
+        self._validate_pdo_layout()
+
+    def pdo_layout(self) -> dict[int, NodePdos]:
+        """The PDO layout this config configures, per node id (validated on load)."""
+        p = self.bus.pdo
+        per_node: dict[int, tuple[tuple[str, ...], ...]] = {}
+        if p.tpdos:
+            per_node = {nid: p.tpdos for nid in self.node_ids}
+        for node in p.nodes:
+            per_node[node.node_id] = node.tpdos
+        return pdo.layout(self.node_ids, per_node, shared_rpdo=p.shared_rpdo)
+
+    def _validate_pdo_layout(self) -> None:
+        p = self.bus.pdo
+        for k, node in enumerate(p.nodes):
+            if node.node_id not in self.node_ids:
+                raise ConfigError(f"node {node.node_id} is not one of the joints' nodes {list(self.node_ids)}",
+                                  path=self.source_path, key=f"bus.pdo.nodes[{k}].node_id")
+        try:
+            nodes = self.pdo_layout()
+        except ProtocolError as err:
+            raise ConfigError(str(err), path=self.source_path, key="bus.pdo") from err
+        if self.bus.interface in UNTIMED_INTERFACES:
+            return
+        rate_hz = 1.0 / self.control.period_s
+        b = busload.budget_for_layout(nodes, rate_hz, self.bus.bitrate_bit_per_s)
+        if not b.fits(p.load_limit_percent / 100):
+            raise ConfigError(
+                f"the PDO layout needs {100 * b.load:.1f} % of the {self.bus.bitrate_bit_per_s} bit/s bus at "
+                f"{rate_hz:g} Hz (worst case), over the limit of {p.load_limit_percent:g} %; "
+                f"'hilbridge busload --config FILE' says what would fit", path=self.source_path, key="bus.pdo")
 
 
 def load_config(path: str | Path | None = None, **overrides: object) -> HilConfig:

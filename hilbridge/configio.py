@@ -28,7 +28,7 @@ from hilbridge.errors import ConfigError
 UNIT_SUFFIXES = (
     "s", "ms", "us", "hz", "khz", "rad", "deg", "m", "mm", "kg", "g", "nm", "n", "kg_m2", "rad_per_s",
     "deg_per_s", "nm_per_rad", "nm_per_deg", "nm_s_per_rad", "kg_m", "m_per_s2", "nm_per_s", "bit_per_s",
-    "kbit_per_s", "percent", "counts_per_rev", "rad_per_s2",
+    "kbit_per_s", "percent", "counts_per_rev", "rad_per_s2", "a", "ma", "nm_per_a",
 )
 
 

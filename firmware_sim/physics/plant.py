@@ -56,6 +56,7 @@ class FlexibleJointPlant:
         self.time_s = 0.0
         n = self.n_joints
         self._x = np.zeros(4 * n)
+        self._tau_m = np.zeros(n)  # the motor torque of the last period (the current sensor reads it)
 
     # -- state ----------------------------------------------------------------------------------
     @property
@@ -76,6 +77,7 @@ class FlexibleJointPlant:
         g = pin.computeGeneralizedGravity(self._model, self._data, q0)
         n = self.n_joints
         self._x = np.concatenate([q0, np.zeros(n), q0 + g / self.K, np.zeros(n)])
+        self._tau_m = np.zeros(n)
         self.time_s = 0.0
         if self.sensors is not None:
             self.sensors.reset(self.state, self.joint_torque(), self.joint_torque_rate())
@@ -120,6 +122,7 @@ class FlexibleJointPlant:
             k4 = f(x + h * k3, u)
             x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
         self._x = x
+        self._tau_m = u.copy()
         self.time_s += period_s
 
     # -- PlantPort ------------------------------------------------------------------------------

@@ -176,8 +176,11 @@ def run_experiment(cfg: HilConfig, out_dir: str | Path, *, link_factory: LinkFac
 
 
 def _save_signals(out: Path, results: dict[str, RunResult]) -> None:
-    np.savez_compressed(out / "signals.npz", **{f"{law}_{k}": getattr(r, k) for law, r in results.items()
-                                                  for k in ("t", "q_d", "q", "s", "tau", "tau_m", "p_hat")})
+    arrays = {f"{law}_{k}": getattr(r, k) for law, r in results.items()
+              for k in ("t", "q_d", "q", "s", "tau", "tau_m", "p_hat")}
+    # every measured signal as the drives reported it, by its signal-table name (link side, SI)
+    arrays.update({f"{law}_measured_{name}": a for law, r in results.items() for name, a in r.measured.items()})
+    np.savez_compressed(out / "signals.npz", **arrays)
 
 
 def _run_all(cfg, robot, traj, laws, periods, progress, record, link_factory, factory_maker, maker_kwargs,

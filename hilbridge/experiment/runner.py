@@ -20,7 +20,8 @@ from hilbridge.config import HilConfig
 from hilbridge.control import Desired, initial_state, make_params, step
 from hilbridge.trajectory import SumOfSines
 from hilbridge.model.robot import RobotModel
-from hilbridge.signals import DriveCommands, DriveMeasurements
+from hilbridge.protocol import signal_table
+from hilbridge.signals import DriveCommands, DriveMeasurements, measurement_values
 
 
 class DriveLink(Protocol):
@@ -74,6 +75,9 @@ class RunResult:
     tau: np.ndarray
     tau_m: np.ndarray
     p_hat: np.ndarray  # (N, m)
+    measured: dict[str, np.ndarray] = field(default_factory=dict)
+    """Every drive -> master signal the link delivered, by its signal-table name ((N, n) each;
+    NaN, or -1 for integer words, where a cycle was stale)."""
     torque_clamped: int = 0
     desired_clamped: int = 0
     adapting_cycles: int = 0
@@ -141,6 +145,7 @@ def run_law(cfg: HilConfig, robot: RobotModel, law: str, link: DriveLink, traj: 
                 stale += 1
                 for arr in (rec.q, rec.s, rec.tau, rec.tau_m):
                     arr[k] = np.nan
+                _record_measured(rec, k, N, meas)
                 rec.p_hat[k] = state.p_hat
                 continue
             cmd, state, info = step(params, state, meas, Desired(q_d[k], v_d[k], a_d[k]))
@@ -150,6 +155,7 @@ def run_law(cfg: HilConfig, robot: RobotModel, law: str, link: DriveLink, traj: 
             rec.s[k] = info.s
             rec.tau[k] = meas.joint_torque_nm
             rec.tau_m[k] = cmd.motor_torque_nm
+            _record_measured(rec, k, N, meas)
             rec.p_hat[k] = state.p_hat
             clamped += int(info.torque_clamped.any())
             dclamped += int(info.desired_clamped.any())
@@ -168,6 +174,18 @@ def run_law(cfg: HilConfig, robot: RobotModel, law: str, link: DriveLink, traj: 
     return rec
 
 
+def _record_measured(rec: RunResult, k: int, n_cycles: int, meas: DriveMeasurements) -> None:
+    # the signals present are those the link delivers (the layout decides): allocated on first sight
+    for name, value in measurement_values(meas).items():
+        arr = rec.measured.get(name)
+        if arr is None:
+            integer = signal_table.BY_NAME[name].integer
+            arr = rec.measured[name] = np.full((n_cycles, len(value)), -1 if integer else np.nan,
+                                               dtype=np.int64 if integer else float)
+        arr[k] = value
+
+
 def _truncate(rec: RunResult, k: int) -> None:
     for name in ("t", "q_d", "q", "s", "tau", "tau_m", "p_hat"):
         setattr(rec, name, getattr(rec, name)[: max(k, 0)])
+    rec.measured = {name: arr[: max(k, 0)] for name, arr in rec.measured.items()}

@@ -20,7 +20,7 @@ import can
 import numpy as np
 
 from hilbridge.protocol.constants import COB_SYNC
-from hilbridge.signals import DriveCommands, DriveMeasurements
+from hilbridge.signals import MEASUREMENT_FIELDS, DriveCommands, DriveMeasurements
 
 from .layout import CycleLayout, decode_rpdos, decode_tpdos
 
@@ -55,18 +55,16 @@ class ReplayedRun:
     frames_before_first_sync: int
 
     def stacked(self) -> dict[str, np.ndarray]:
-        """Arrays of shape (cycles, joints) per signal, for plots and comparisons."""
-        def stack(get) -> np.ndarray:
-            return np.array([get(c) for c in self.cycles])
-        return {
-            "link_position_rad": stack(lambda c: c.measurements.link_position_rad),
-            "motor_position_rad": stack(lambda c: c.measurements.motor_position_rad),
-            "joint_torque_nm": stack(lambda c: c.measurements.joint_torque_nm),
-            "joint_torque_rate_nm_per_s": stack(lambda c: c.measurements.joint_torque_rate_nm_per_s),
-            "statusword": stack(lambda c: c.measurements.statusword),
-            "motor_torque_nm": stack(lambda c: c.commands.motor_torque_nm),
-            "controlword": stack(lambda c: c.controlword),
-        }
+        """Arrays of shape (cycles, joints) per signal-table name, for plots and comparisons."""
+        out: dict[str, np.ndarray] = {}
+        if not self.cycles:
+            return out
+        for name in MEASUREMENT_FIELDS:  # the signals the layout carried (the others are None)
+            if getattr(self.cycles[0].measurements, name) is not None:
+                out[name] = np.array([getattr(c.measurements, name) for c in self.cycles])
+        out["motor_torque_nm"] = np.array([c.commands.motor_torque_nm for c in self.cycles])
+        out["controlword"] = np.array([c.controlword for c in self.cycles])
+        return out
 
 
 def _has_directions(log_path: str | os.PathLike[str]) -> bool:

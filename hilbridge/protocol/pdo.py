@@ -368,6 +368,13 @@ def tpdo_mapping(names: Sequence[str]) -> PdoMapping:
     return m
 
 
+def _named_tpdo(node: int, i: int, names: Sequence[str]) -> PdoMapping:
+    try:
+        return tpdo_mapping(names)
+    except ProtocolError as err:
+        raise ProtocolError(f"node {node}: TPDO{i + 1} {list(names)}: {err}") from err
+
+
 def layout(node_ids: Sequence[int], tpdos: Mapping[int, Sequence[Sequence[str]]] | None = None, *,
            shared_rpdo: bool = True) -> dict[int, NodePdos]:
     """The PDO layout of ``node_ids`` (joint order), keyed by node id.
@@ -400,7 +407,7 @@ def layout(node_ids: Sequence[int], tpdos: Mapping[int, Sequence[Sequence[str]]]
         missing = [x for x in needed if x not in flat]
         if missing:
             raise ProtocolError(f"node {n}: the TPDOs do not carry {missing}, which the controller needs")
-        tp = tuple(PdoConfig(_TPDO_COBS[i] + n, tpdo_mapping(p)) for i, p in enumerate(names))
+        tp = tuple(PdoConfig(_TPDO_COBS[i] + n, _named_tpdo(n, i, p)) for i, p in enumerate(names))
         if not shared_rpdo:
             rpdo = PdoConfig(FunctionCode.RPDO1 + n, RPDO_SINGLE)
         elif k % 2 == 0 and k + 1 < len(ids):

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from firmware_sim.drive import DriveNode, JointSample, layout_overrides
+from firmware_sim.drive import DriveNode, layout_overrides
 from hilbridge.protocol import codec, pdo
 from hilbridge.protocol.constants import NmtCommand, SdoAbort
 from hilbridge.protocol.frames import Frame
@@ -12,7 +12,14 @@ from hilbridge.protocol.frames import Frame
 from .conftest import Script
 
 N = 5
-SAMPLE = JointSample(0.5, 0.5125, 1.25, -3.0)
+
+def sample(q: float, theta: float, tau: float, tau_dot: float) -> dict[str, float]:
+    """One joint's sensed values, as the host passes them to a node."""
+    return {"link_position_rad": q, "motor_position_rad": theta, "joint_torque_nm": tau,
+            "joint_torque_rate_nm_per_s": tau_dot}
+
+
+SAMPLE = sample(0.5, 0.5125, 1.25, -3.0)
 
 
 def F(cob: int, hexdata: str) -> Frame:
@@ -210,11 +217,11 @@ def test_quick_stop_option_stay():
 
 def test_velocity_and_positions_objects():
     s = started()
-    s.sync(JointSample(0.0, 0.0, 0.0, 0.0))
-    s.sync(JointSample(0.001, 0.002, 0.0, 0.0))
+    s.sync(sample(0.0, 0.0, 0.0, 0.0))
+    s.sync(sample(0.001, 0.002, 0.0, 0.0))
     counts = round(0.001 / (2 * 3.141592653589793 / 2**20))
     assert s.node.store.get(0x6064) == counts
     assert s.node.store.get(0x606C) == counts * 1000
     assert s.node.store.get(0x60E4, 1) == round(0.002 / (2 * 3.141592653589793 / 2**20))
-    s.sync(JointSample(100.0, 0.0, 500.0, 0.0))
+    s.sync(sample(100.0, 0.0, 500.0, 0.0))
     assert s.node.counters.saturated == 2

@@ -9,7 +9,6 @@ from __future__ import annotations
 import pytest
 
 from firmware_sim.drive import DriveNode, layout_overrides
-from firmware_sim.drive.node import JointSample
 from hilbridge.errors import ProtocolError
 from hilbridge.protocol import codec, pdo
 from hilbridge.protocol.constants import NmtCommand
@@ -18,7 +17,14 @@ from hilbridge.protocol.frames import Frame
 from .conftest import Script
 
 N = 5
-SAMPLE = JointSample(0.5, 0.5125, 1.25, -3.0)
+
+def sample(q: float, theta: float, tau: float, tau_dot: float) -> dict[str, float]:
+    """One joint's sensed values, as the host passes them to a node."""
+    return {"link_position_rad": q, "motor_position_rad": theta, "joint_torque_nm": tau,
+            "joint_torque_rate_nm_per_s": tau_dot}
+
+
+SAMPLE = sample(0.5, 0.5125, 1.25, -3.0)
 
 
 def w(s: Script, index: int, sub: int, value: int, size: int) -> None:
