@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import contextlib
 import json
+import multiprocessing
 import os
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Callable, ContextManager
 
@@ -186,9 +188,6 @@ def _save_signals(out: Path, results: dict[str, RunResult]) -> None:
 def _run_all(cfg, robot, traj, laws, periods, progress, record, link_factory, factory_maker, maker_kwargs,
              jobs) -> None:
     if jobs > 1 and factory_maker is not None and len(laws) > 1:
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor, as_completed
-
         ctx = multiprocessing.get_context("spawn")  # no inherited threads or pinocchio state
         with ProcessPoolExecutor(max_workers=min(jobs, len(laws)), mp_context=ctx) as pool:
             futures = {pool.submit(_run_one, cfg, law, periods, factory_maker, maker_kwargs or {}, progress): law
