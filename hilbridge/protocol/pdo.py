@@ -400,6 +400,7 @@ def layout(node_ids: Sequence[int], tpdos: Mapping[int, Sequence[Sequence[str]]]
         names = tpdos.get(n, DEFAULT_TPDO_SIGNALS)
         if len(names) > len(_TPDO_COBS):
             raise ProtocolError(f"node {n}: {len(names)} TPDOs, a drive has at most {len(_TPDO_COBS)}")
+        tp = tuple(PdoConfig(_TPDO_COBS[i] + n, _named_tpdo(n, i, p)) for i, p in enumerate(names))
         flat = [x for pdo in names for x in pdo]
         twice = sorted({x for x in flat if flat.count(x) > 1})
         if twice:
@@ -407,7 +408,6 @@ def layout(node_ids: Sequence[int], tpdos: Mapping[int, Sequence[Sequence[str]]]
         missing = [x for x in needed if x not in flat]
         if missing:
             raise ProtocolError(f"node {n}: the TPDOs do not carry {missing}, which the controller needs")
-        tp = tuple(PdoConfig(_TPDO_COBS[i] + n, _named_tpdo(n, i, p)) for i, p in enumerate(names))
         if not shared_rpdo:
             rpdo = PdoConfig(FunctionCode.RPDO1 + n, RPDO_SINGLE)
         elif k % 2 == 0 and k + 1 < len(ids):
