@@ -17,6 +17,7 @@ import time
 
 import can
 
+from hilbridge.busopen import OneLineErrorParser, add_bus_arguments, open_bus, settings_from_namespace
 from hilbridge.errors import HilbridgeError
 
 
@@ -43,42 +44,41 @@ def _make_host_class():
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="firmware-sim", description=__doc__.split("\n\n")[0])
+    p = OneLineErrorParser(prog="firmware-sim", description=__doc__.split("\n\n")[0])
     p.add_argument("--config", metavar="FILE", help="robot/experiment config (default configs/lwr2.yaml)")
-    p.add_argument("--interface", required=True, help="python-can interface: socketcan, virtual, ...")
-    p.add_argument("--channel", required=True, help="python-can channel: vcan0, can0, ...")
-    p.add_argument("--bitrate", type=int, help="bit rate for interfaces that set it (default: from the config)")
     p.add_argument("--clock", choices=["lockstep", "realtime"], help="default: bus.clock of the config")
     p.add_argument("--duration-s", type=float, default=0.0, help="stop after this many seconds (0: run until stopped)")
     p.add_argument("--status-s", type=float, default=5.0, help="print counters every this many seconds (0: never)")
     p.add_argument("--ready-file", help="write this file once the drives are on the bus (for scripts)")
+    add_bus_arguments(p)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    try:
+        return _run(args)
+    except HilbridgeError as err:
+        print(f"firmware-sim: error: {err}", file=sys.stderr)
+        return 2
+
+
+def _run(args: argparse.Namespace) -> int:
     from firmware_sim.physics import build_plant
     from hilbridge.config import load_config
     from hilbridge.trajectory import make_trajectory
     from hilbridge.model import build_robot
 
-    try:
-        cfg = load_config(args.config)
-        robot = build_robot(cfg)
-        start = make_trajectory(cfg.trajectory, robot, source=cfg.source_path)(0.0)[0]
-    except HilbridgeError as err:
-        print(f"firmware-sim: error: {err}", file=sys.stderr)
-        return 2
+    cfg = load_config(args.config)
+    settings = settings_from_namespace(args, cfg.bus, source=cfg.source_path)
+    robot = build_robot(cfg)
+    start = make_trajectory(cfg.trajectory, robot, source=cfg.source_path)(0.0)[0]
     plant = build_plant(cfg, robot=robot)
     plant.reset_at_rest(start)
-    kwargs = {}
-    if args.interface != "virtual":
-        kwargs["bitrate"] = args.bitrate or cfg.bus.bitrate_bit_per_s
-    try:
-        bus = can.Bus(interface=args.interface, channel=args.channel, **kwargs)
-    except (can.CanError, OSError, ValueError, ImportError) as err:
-        print(f"firmware-sim: cannot open {args.interface} bus {args.channel!r}: {err}", file=sys.stderr)
-        return 2
+    bus = open_bus(settings)
+    if settings.interface == "virtual":
+        print("firmware-sim: note: a virtual bus reaches only this process; give the bus of the master, "
+              "e.g. --interface socketcan --channel vcan0", file=sys.stderr)
     stop = threading.Event()
 
     def on_signal(signum, _frame):
@@ -88,15 +88,15 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, on_signal)
     host_cls = _make_host_class()
     clock = args.clock or cfg.bus.clock
-    # tick_s: heartbeats and timeouts are checked every 10 ms (their times are >= 100 ms); a finer
-    # tick only costs context switches, which are expensive under User-Mode Linux
-    host = host_cls(bus, plant, cfg.node_ids, cfg.control.period_s, clock=clock, tick_s=0.01,
-                    reset_plant=lambda: plant.reset_at_rest(start))
     t0 = time.monotonic()
     try:
+        # tick_s: heartbeats and timeouts are checked every 10 ms (their times are >= 100 ms); a finer
+        # tick only costs context switches, which are expensive under User-Mode Linux
+        host = host_cls(bus, plant, cfg.node_ids, cfg.control.period_s, clock=clock, tick_s=0.01,
+                        reset_plant=lambda: plant.reset_at_rest(start))
         with host:
             print(f"firmware-sim: {len(cfg.node_ids)} drives (nodes {list(cfg.node_ids)}) of {cfg.robot.name} on "
-                  f"{args.interface}:{args.channel}, {clock} clock, period {cfg.control.period_s * 1e3:g} ms",
+                  f"{settings.describe()}, {clock} clock, period {cfg.control.period_s * 1e3:g} ms",
                   file=sys.stderr, flush=True)
             if args.ready_file:
                 with open(args.ready_file, "w") as f:

@@ -26,7 +26,9 @@ import can
 
 from firmware_sim.drive import DriveHost
 from firmware_sim.physics import build_plant
+from hilbridge.busopen import BusSettings, open_bus, settings_from_config
 from hilbridge.config import HilConfig
+from hilbridge.errors import BusError
 from hilbridge.master import BringUpConfig, ClockMode, Master, MasterConfig
 from hilbridge.protocol import busload
 from hilbridge.protocol.constants import NmtCommand
@@ -84,12 +86,17 @@ class BusLink:
                 "foreign_frames": int(n.foreign), "unrouted_frames": int(n.unrouted)}
 
 
-def bus_link_factory(cfg: HilConfig, *, interface: str, channel: str | None, out_dir: Path,
-                     embedded: bool, bitrate: int | None = None):
-    """(factory, transport name, summary extras) for ``run_experiment``."""
-    factory = make_bus_factory(cfg, None, interface=interface, channel=channel, out_dir=out_dir,
-                               embedded=embedded, bitrate=bitrate)
-    return factory, interface, bus_summary(cfg, interface=interface, channel=channel, embedded=embedded)
+def bus_link_factory(cfg: HilConfig, *, out_dir: Path, embedded: bool, settings: BusSettings | None = None,
+                     interface: str | None = None, channel: str | None = None, bitrate: int | None = None):
+    """(factory, transport name, summary extras) for ``run_experiment``.
+
+    The bus: ``settings``, or the config's ``bus`` section with the given overrides.
+    """
+    settings = settings or settings_from_config(cfg.bus, interface=interface, channel=channel, bitrate=bitrate,
+                                                source=cfg.source_path)
+    factory = make_bus_factory(cfg, None, settings=settings, out_dir=out_dir, embedded=embedded)
+    return factory, settings.interface, bus_summary(cfg, interface=settings.interface, channel=settings.channel,
+                                                    embedded=embedded)
 
 
 def bus_summary(cfg: HilConfig, *, interface: str, channel: str | None, embedded: bool) -> dict:
@@ -108,28 +115,32 @@ def _warn_if_over_budget(cfg: HilConfig) -> None:
               "(see 'hilbridge busload --config ...')", file=sys.stderr)
 
 
-def make_bus_factory(cfg: HilConfig, robot, *, interface: str, channel: str | None, out_dir: Path,
-                     embedded: bool, bitrate: int | None = None):
-    """A LinkFactory through the bus (top-level, so worker processes can build it; ``robot`` unused)."""
+def make_bus_factory(cfg: HilConfig, robot, *, out_dir: Path, embedded: bool, settings: BusSettings | None = None,
+                     interface: str | None = None, channel: str | None = None, bitrate: int | None = None):
+    """A LinkFactory through the bus (top-level, so worker processes can build it; ``robot`` unused).
+
+    The bus: ``settings`` (picklable, for worker processes), or the config's ``bus`` section with
+    the given overrides. Raises :class:`~hilbridge.errors.BusOpenError` for an unknown interface
+    at once, and from the factory when the bus cannot be opened.
+    """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    transport = interface
+    base = settings or settings_from_config(cfg.bus, interface=interface, channel=channel, bitrate=bitrate,
+                                            source=cfg.source_path)
+    transport = base.interface
 
     @contextlib.contextmanager
     def factory(law: str, traj):
-        chan = channel or cfg.bus.channel
-        if embedded and interface == "virtual":
-            chan = f"{chan}-{os.getpid()}-{next(_channel_counter)}"  # runs never share a virtual bus
-        kwargs = {}
-        if interface not in ("virtual",):
-            kwargs["bitrate"] = bitrate or cfg.bus.bitrate_bit_per_s
-        master_bus = can.Bus(interface=interface, channel=chan, **kwargs)
+        bus_settings = base
+        if embedded and base.interface == "virtual":  # runs never share a virtual bus
+            bus_settings = base.with_channel(f"{base.channel}-{os.getpid()}-{next(_channel_counter)}")
+        master_bus = open_bus(bus_settings)
         stack = contextlib.ExitStack()
         stack.callback(master_bus.shutdown)
         master: Master | None = None
         try:
             if embedded:
-                drive_bus = can.Bus(interface=interface, channel=chan, **kwargs)
+                drive_bus = open_bus(bus_settings)
                 stack.callback(drive_bus.shutdown)
                 plant = build_plant(cfg)
                 plant.reset_at_rest(traj(0.0)[0])
@@ -137,8 +148,12 @@ def make_bus_factory(cfg: HilConfig, robot, *, interface: str, channel: str | No
                 stack.enter_context(host)
             else:
                 # power-cycle the drives (the emulator restarts its plant at rest) and let them boot
-                master_bus.send(can.Message(arbitration_id=0, data=bytes([NmtCommand.RESET_NODE, 0]),
-                                            is_extended_id=False))
+                reset = can.Message(arbitration_id=0, data=bytes([NmtCommand.RESET_NODE, 0]), is_extended_id=False)
+                try:
+                    master_bus.send(reset)
+                except can.CanError as exc:
+                    raise BusError(f"cannot send the NMT reset node ({reset.arbitration_id:03X}#"
+                                   f"{reset.data.hex().upper()}) on {bus_settings.describe()}: {exc}") from exc
                 time.sleep(0.3)
             master = Master(master_bus, master_config(cfg), log_path=out_dir / f"{law}.log")
             stack.enter_context(master)

@@ -7,6 +7,7 @@ import dataclasses
 import sys
 from pathlib import Path
 
+from hilbridge.busopen import OneLineErrorParser, add_bus_arguments, settings_from_config, settings_from_namespace
 from hilbridge.errors import HilbridgeError
 
 
@@ -69,9 +70,9 @@ def cmd_demo(args) -> int:
         from hilbridge.busrun import bus_summary, make_bus_factory
 
         transport = args.transport
+        settings = settings_from_config(cfg.bus, interface=transport, channel=args.channel)
         extra = bus_summary(cfg, interface=transport, channel=args.channel, embedded=True)
-        maker, kwargs = make_bus_factory, {"interface": args.transport, "channel": args.channel,
-                                           "out_dir": Path(args.out), "embedded": True}
+        maker, kwargs = make_bus_factory, {"settings": settings, "out_dir": Path(args.out), "embedded": True}
     jobs = args.jobs if args.jobs is not None else min(3, os.cpu_count() or 1)
     print(f"[hilbridge] running the paper's experiment ({transport}, {jobs} worker process(es)), "
           f"outputs in {args.out}", file=sys.stderr)
@@ -89,13 +90,11 @@ def cmd_run(args) -> int:
     from hilbridge.experiment.runner import stderr_progress
 
     cfg = _load(args, periods=args.periods)
-    interface = args.interface or cfg.bus.interface
-    channel = args.channel or cfg.bus.channel
-    if interface == "virtual":
+    settings = settings_from_namespace(args, cfg.bus, source=cfg.source_path)
+    if settings.interface == "virtual":
         print("[hilbridge] note: 'run' on the virtual interface needs drives in this process; use 'demo' for that",
               file=sys.stderr)
-    factory, transport, extra = bus_link_factory(cfg, interface=interface, channel=channel,
-                                                 out_dir=Path(args.out), embedded=False)
+    factory, transport, extra = bus_link_factory(cfg, settings=settings, out_dir=Path(args.out), embedded=False)
     summary = run_experiment(cfg, args.out, link_factory=factory, transport=transport,
                              progress=stderr_progress, extra=extra, laws=_laws(args), figures=not args.no_figures)
     return _finish(summary, args, "summary.json, report.md, figures and one candump log per law")
@@ -152,7 +151,7 @@ def _add_experiment_options(p: argparse.ArgumentParser, out: str) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="hilbridge", description="Hardware-in-the-loop bridge over CAN (CANopen "
+    p = OneLineErrorParser(prog="hilbridge", description="Hardware-in-the-loop bridge over CAN (CANopen "
                                 "CiA 301/402) for flexible-joint robots: the paper's controllers against "
                                 "emulated or real joint drives. 'hilbridge COMMAND --help' for each command.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -170,9 +169,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("run", help="run the experiment against drives already on a bus")
     _add_experiment_options(r, "out/run")
-    r.add_argument("--interface", help="python-can interface (socketcan, pcan, kvaser, ...); default: bus.interface "
-                   "of the config")
-    r.add_argument("--channel", help="python-can channel (vcan0, can0, ...); default: bus.channel of the config")
+    add_bus_arguments(r)
     r.set_defaults(func=cmd_run)
 
     k = sub.add_parser("ka-scan", help="measure the adaptation for several scales of the published K_a")

@@ -58,6 +58,27 @@ class BusTimeoutError(HilbridgeError, TimeoutError):
     """An expected frame did not arrive before its deadline."""
 
 
+class BusError(HilbridgeError, OSError):
+    """The CAN bus itself failed: a send refused, or the receive side raised (python-can's
+    ``CanOperationError`` and the like); the python-can exception is the ``__cause__``."""
+
+
+class BusOpenError(BusError):
+    """A bus could not be opened (unknown interface, missing driver or device, bad options);
+    the message names the interface, the channel and the cause."""
+
+
+class UnknownObjectError(HilbridgeError, LookupError):
+    """An object the master wants to access is not in the node's object dictionary (EDS)."""
+
+    def __init__(self, node_id: int, index: int, subindex: int, source: str = "the EDS"):
+        self.node_id = node_id
+        self.index = index
+        self.subindex = subindex
+        super().__init__(f"node {node_id}: object 0x{index:04X}:{subindex:02X} is not in its object dictionary "
+                         f"({source}), so its size and type are unknown")
+
+
 class DriveFaultError(HilbridgeError, RuntimeError):
     """A drive reported a fault (CiA 402 Fault state or EMCY)."""
 

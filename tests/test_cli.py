@@ -50,3 +50,61 @@ def test_busload_refuses_what_does_not_fit(capsys):
     assert "does not fit" in out and "lower the rate" in out
     assert main(["busload", "--config", "configs/lwr2.yaml"]) == 0
     assert "65.0%" in capsys.readouterr().out
+
+
+# --- bus options (python-can's, defaults from the config) and bus errors: one line, exit 2 --------
+def _one_line(text: str) -> str:
+    lines = text.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in text, text
+    return lines[0]
+
+
+def test_run_unknown_interface_option(capsys):
+    with pytest.raises(SystemExit) as info:
+        main(["run", "--interface", "bogus"])
+    assert info.value.code == 2
+    line = _one_line(capsys.readouterr().err)
+    assert line.startswith("hilbridge run: error: argument -i/--interface: invalid choice: 'bogus'")
+    assert "'socketcan'" in line and "--help" in line
+
+
+def test_run_interface_typo_in_config_names_key_and_file(tmp_path, capsys):
+    cfg = tmp_path / "typo.yaml"
+    cfg.write_text(Path("configs/lwr2.yaml").read_text().replace("interface: virtual", "interface: virtul"))
+    assert main(["run", "--config", str(cfg), "--out", str(tmp_path / "out")]) == 2
+    line = _one_line(capsys.readouterr().err)
+    assert line.startswith("hilbridge: error: unknown python-can interface 'virtul' (bus.interface of ")
+    assert "typo.yaml" in line and "socketcan" in line
+
+
+def test_run_on_a_missing_socketcan_device_is_one_line(tmp_path, capsys):
+    # no vcan9 here: either the kernel has no CAN at all (errno 97) or no such device (errno 19)
+    assert main(["run", "--interface", "socketcan", "--channel", "vcan9", "--out", str(tmp_path)]) == 2
+    line = _one_line(capsys.readouterr().err)
+    assert line.startswith("hilbridge: error: cannot open the socketcan bus on channel 'vcan9': OSError: ")
+
+
+def _firmware_sim(*argv: str) -> subprocess.CompletedProcess:
+    return subprocess.run([str(BIN / "firmware-sim"), *argv], capture_output=True, text=True, timeout=120)
+
+
+def test_firmware_sim_unknown_interface():
+    res = _firmware_sim("--interface", "bogus")
+    assert res.returncode == 2
+    assert _one_line(res.stderr).startswith("firmware-sim: error: argument -i/--interface: invalid choice: 'bogus'")
+
+
+def test_firmware_sim_missing_socketcan_device():
+    res = _firmware_sim("--interface", "socketcan", "--channel", "vcan9")
+    assert res.returncode == 2
+    assert _one_line(res.stderr).startswith("firmware-sim: error: cannot open the socketcan bus on channel 'vcan9'")
+
+
+def test_firmware_sim_takes_python_can_options_and_the_configs_bus():
+    res = _firmware_sim("--help")
+    assert all(opt in res.stdout for opt in ("--interface", "--channel", "--bitrate", "--fd", "--data-bitrate",
+                                             "--timing", "--bus-kwargs", "bus.interface of the config"))
+    # nothing given: the config's bus (virtual, in-process) is used; it says that nobody else can reach it
+    res = _firmware_sim("--duration-s", "0.2", "--status-s", "0")
+    assert res.returncode == 0, res.stderr
+    assert "on virtual:hilbridge" in res.stderr and "reaches only this process" in res.stderr
