@@ -134,4 +134,4 @@ class FlexibleJointPlant:
         if self.sensors is None:
             return DriveMeasurements(link_position_rad=st.q, motor_position_rad=st.theta, joint_torque_nm=tau,
                                      joint_torque_rate_nm_per_s=tau_dot)
-        return self.sensors.sample(st, tau, tau_dot)
+        return self.sensors.sample(st, tau, tau_dot, self._tau_m)
