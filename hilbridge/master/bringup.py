@@ -3,7 +3,8 @@
 Each step is a function of an :class:`SdoClient` / :class:`NmtMaster` so that the scripted tests
 can check its frames one by one; :func:`bring_up` chains them. Every failure raises
 :class:`BringUpError` naming the node and the step, chained to the :class:`SdoAbortError` that
-names the object and the abort code.
+names the object and the abort code; a failing bus raises :class:`BusError` as it is. The size
+and type of every object read or written come from the node's object dictionary (the EDS).
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
-from hilbridge.errors import BringUpError, HilbridgeError, NodeFaultError, SdoAbortError
+from hilbridge.errors import BringUpError, BusError, HilbridgeError, NodeFaultError, SdoAbortError
 from hilbridge.protocol.cia402 import Command, state_from_statusword
 from hilbridge.protocol.constants import (
     MASTER_NODE_ID,
@@ -116,7 +117,7 @@ def discover(nmt: NmtMaster, sdos: Mapping[int, SdoClient], timeout_s: float, re
     missing = []
     for n, sdo in sdos.items():
         try:
-            report.device_type[n] = sdo.read_uint(OD_DEVICE_TYPE, 0)
+            report.device_type[n] = sdo.read(OD_DEVICE_TYPE, 0)
         except SdoAbortError as exc:
             missing.append((n, exc))
             continue
@@ -129,8 +130,8 @@ def discover(nmt: NmtMaster, sdos: Mapping[int, SdoClient], timeout_s: float, re
 
 def check_identity(sdo: SdoClient, vendor_id: int, product_code: int) -> None:
     """Compare 0x1018:01 vendor id and 0x1018:02 product code with the expected values."""
-    vendor = _step(sdo, "identity", lambda: sdo.read_uint(OD_IDENTITY, 1))
-    product = _step(sdo, "identity", lambda: sdo.read_uint(OD_IDENTITY, 2))
+    vendor = _step(sdo, "identity", lambda: sdo.read(OD_IDENTITY, 1))
+    product = _step(sdo, "identity", lambda: sdo.read(OD_IDENTITY, 2))
     if (vendor, product) != (vendor_id, product_code):
         raise BringUpError(
             f"node {sdo.node_id}: identity 0x1018 vendor 0x{vendor:08X} product 0x{product:08X}, "
@@ -141,23 +142,23 @@ def check_identity(sdo: SdoClient, vendor_id: int, product_code: int) -> None:
 def configure_pdo(sdo: SdoClient, comm_index: int, map_index: int, config: PdoConfig) -> None:
     """Disable (COB-ID bit 31), set transmission type, clear mapping, write entries, count, enable."""
     def go() -> None:
-        sdo.write_uint(comm_index, 1, config.cob_entry | PDO_COB_DISABLED, 4)
-        sdo.write_uint(comm_index, 2, config.transmission_type, 1)
-        sdo.write_uint(map_index, 0, 0, 1)
+        sdo.write(comm_index, 1, config.cob_entry | PDO_COB_DISABLED)
+        sdo.write(comm_index, 2, config.transmission_type)
+        sdo.write(map_index, 0, 0)
         for k, entry in enumerate(config.mapping.entries, start=1):
-            sdo.write_uint(map_index, k, entry.to_raw(), 4)
-        sdo.write_uint(map_index, 0, len(config.mapping.entries), 1)
+            sdo.write(map_index, k, entry.to_raw())
+        sdo.write(map_index, 0, len(config.mapping.entries))
         if config.enabled:
-            sdo.write_uint(comm_index, 1, config.cob_entry, 4)
+            sdo.write(comm_index, 1, config.cob_entry)
     _step(sdo, f"PDO 0x{comm_index:04X}/0x{map_index:04X}", go)
 
 
 def disable_pdo(sdo: SdoClient, comm_index: int) -> None:
     """Set bit 31 of a PDO's COB-ID entry; a PDO the device does not have is fine."""
     try:
-        cob = sdo.read_uint(comm_index, 1)
+        cob = sdo.read(comm_index, 1)
         if not cob & PDO_COB_DISABLED:
-            sdo.write_uint(comm_index, 1, cob | PDO_COB_DISABLED, 4)
+            sdo.write(comm_index, 1, cob | PDO_COB_DISABLED)
     except SdoAbortError as exc:
         if exc.code not in (SdoAbort.OBJECT_MISSING, SdoAbort.SUBINDEX_MISSING):
             raise BringUpError(f"node {sdo.node_id}: cannot disable PDO 0x{comm_index:04X}: {exc}") from exc
@@ -184,28 +185,28 @@ def torque_limit_permille(limit_nm: float, rated_mnm: int) -> int | None:
 def configure_drive(sdo: SdoClient, config: BringUpConfig) -> None:
     """Parameters: cyclic synchronous torque, torque limit, heartbeats, loss-of-master reaction."""
     def go() -> None:
-        sdo.write_int(OD_MODES_OF_OPERATION, 0, OperationMode.CYCLIC_SYNC_TORQUE, 1)
-        rated_mnm = sdo.read_uint(OD_RATED_TORQUE, 0)
+        sdo.write(OD_MODES_OF_OPERATION, 0, OperationMode.CYCLIC_SYNC_TORQUE)
+        rated_mnm = sdo.read(OD_RATED_TORQUE, 0)
         limit_nm = config.torque_limit_for(sdo.node_id)
         permille = torque_limit_permille(limit_nm, rated_mnm)
         if permille is None:
             raise BringUpError(f"node {sdo.node_id}: torque limit {limit_nm} N m does not fit 0x6072 "
                                f"(rated torque 0x6076 = {rated_mnm} mN m)")
-        sdo.write_uint(OD_MAX_TORQUE, 0, permille, 2)
-        sdo.write_int(OD_ABORT_CONNECTION, 0, int(config.abort_connection), 2)
+        sdo.write(OD_MAX_TORQUE, 0, permille)
+        sdo.write(OD_ABORT_CONNECTION, 0, config.abort_connection)
         consumer_ms = round(config.consumer_time_s * 1e3)
-        sdo.write_uint(OD_CONSUMER_HEARTBEAT, 1, (config.master_id << 16) | consumer_ms, 4)
-        sdo.write_uint(OD_PRODUCER_HEARTBEAT, 0, round(config.drive_heartbeat_s * 1e3), 2)
+        sdo.write(OD_CONSUMER_HEARTBEAT, 1, (config.master_id << 16) | consumer_ms)
+        sdo.write(OD_PRODUCER_HEARTBEAT, 0, round(config.drive_heartbeat_s * 1e3))
     _step(sdo, "parameters", go)
 
 
 # --- CiA 402 enable -------------------------------------------------------------------------
 def read_state(sdo: SdoClient) -> Cia402State:
-    return state_from_statusword(sdo.read_uint(OD_STATUSWORD, 0))
+    return state_from_statusword(sdo.read(OD_STATUSWORD, 0))
 
 
 def _command_and_wait(sdo: SdoClient, command: int, want: Cia402State, timeout_s: float) -> None:
-    sdo.write_uint(OD_CONTROLWORD, 0, command, 2)
+    sdo.write(OD_CONTROLWORD, 0, command)
     deadline = time.monotonic() + timeout_s
     while (state := read_state(sdo)) != want:
         if state == Cia402State.FAULT:
@@ -221,7 +222,7 @@ def enable_drive(sdo: SdoClient, timeout_s: float, report: BringUpReport | None 
     def go() -> None:
         state = read_state(sdo)
         if state in (Cia402State.FAULT, Cia402State.FAULT_REACTION_ACTIVE):
-            sdo.write_uint(OD_CONTROLWORD, 0, Command.DISABLE_VOLTAGE, 2)  # bit 7 low, so the reset is a rising edge
+            sdo.write(OD_CONTROLWORD, 0, Command.DISABLE_VOLTAGE)  # bit 7 low, so the reset is a rising edge
             _command_and_wait(sdo, Command.FAULT_RESET, Cia402State.SWITCH_ON_DISABLED, timeout_s)
             if report is not None:
                 report.fault_resets.add(sdo.node_id)
@@ -265,10 +266,8 @@ def bring_up(
 def _step(sdo: SdoClient, what: str, fn):
     try:
         return fn()
-    except BringUpError:
-        raise
-    except NodeFaultError:
-        raise
+    except (BringUpError, NodeFaultError, BusError):
+        raise  # already say what they are (a bus error is no fault of this node)
     except SdoAbortError as exc:
         raise BringUpError(f"node {sdo.node_id}: {what} failed: {exc}") from exc
     except HilbridgeError as exc:

@@ -233,6 +233,7 @@ class CyclicExchange:
         with self._lock:
             self._open = False
             frames = dict(self._got)
+        network.raise_if_bus_error()  # a receive error on the notifier thread is the reason, not a missing TPDO
         self.counters.cycles += 1
         self.counters.missing_tpdos += len(self._expected) - len(frames)
         decoded = decode_tpdos(self.layout, frames)

@@ -184,10 +184,10 @@ class Master:
             sdo = self.sdos[n]
             sdo.timeout_s = self.config.shutdown_sdo_timeout_s
             try:
-                sdo.write_uint(OD_CONTROLWORD, 0, Command.QUICK_STOP, 2)
-                sdo.write_uint(OD_CONTROLWORD, 0, Command.DISABLE_VOLTAGE, 2)
+                sdo.write(OD_CONTROLWORD, 0, Command.QUICK_STOP)
+                sdo.write(OD_CONTROLWORD, 0, Command.DISABLE_VOLTAGE)
                 # the master heartbeat stops with us: disarm the consumer so the drive does not fault on it
-                sdo.write_uint(OD_CONSUMER_HEARTBEAT, 1, 0, 4)
+                sdo.write(OD_CONSUMER_HEARTBEAT, 1, 0)
             except SdoAbortError as exc:
                 rep.problems.append(f"node {n}: {exc}")
             except (HilbridgeError, can.CanError) as exc:

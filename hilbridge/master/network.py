@@ -10,6 +10,13 @@ on the bus and recorded under the same lock. The log therefore has the frames in
 master handled them, which makes the replay rebuild exactly the per-cycle grouping of the run.
 Subscriber callbacks run on the notifier thread and must only store the frame (no I/O).
 
+Errors of the bus itself (``bus.recv`` raising python-can's ``CanOperationError`` or anything
+else on the notifier thread, which python-can's ``Notifier`` hands to the listener's
+``on_error``) are kept as :class:`BusError` and raised by the next operation that waits on the
+bus (:meth:`Network.raise_if_bus_error`; the SDO client and the NMT waits are woken for it), so
+that a dead bus reads as what it is and not as an SDO timeout later. ``bus.send`` failures raise
+:class:`BusError` naming the frame at once.
+
 Polling mode (the cyclic phase): :meth:`Network.pause_thread` stops the notifier thread and
 :meth:`Network.poll` then receives on the calling thread, dispatching exactly like the thread
 (recording, counters, subscribers); :meth:`Network.resume_thread` starts the thread again. This
@@ -26,7 +33,7 @@ from dataclasses import dataclass
 
 import can
 
-from hilbridge.errors import HilbridgeError
+from hilbridge.errors import BusError, HilbridgeError
 from hilbridge.protocol.frames import Frame, from_message, to_message
 
 from .recording import FrameRecorder
@@ -46,6 +53,25 @@ class NetworkCounters:
     foreign: int = 0  # error, remote, 29-bit frames: not part of this protocol
     unrouted: int = 0  # valid frames with no subscriber
     callback_errors: int = 0
+    bus_errors: int = 0  # exceptions of bus.recv (each one is also kept, see Network.raise_if_bus_error)
+
+
+class _Listener(can.Listener):
+    """The network as python-can's ``Notifier`` sees it: frames and receive errors."""
+
+    def __init__(self, on_message: Callable[[can.Message], None], on_error: Callable[[Exception], None],
+                 pause_s: float):
+        self._on_message = on_message
+        self._on_error = on_error
+        self._pause_s = pause_s
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self._on_message(msg)
+
+    def on_error(self, exc: Exception) -> None:
+        self._on_error(exc)
+        # the notifier calls recv again at once: a bus that stays broken must not spin a core
+        time.sleep(self._pause_s)
 
 
 class Network:
@@ -69,6 +95,11 @@ class Network:
         self._closed = False
         self._paused = False  # notifier stopped on purpose: only poll() receives
         self.last_callback_error: BaseException | None = None
+        self._listener = _Listener(self._on_message, self._on_bus_error, poll_s)
+        # the first bus error not yet raised to a waiter; its own lock, never held while taking another
+        self._error_lock = threading.Lock()
+        self._bus_error: BusError | None = None
+        self._error_watchers: list[Callable[[], None]] = []
 
     # --- life cycle -------------------------------------------------------------------------
     def start(self) -> "Network":
@@ -76,7 +107,7 @@ class Network:
         if self._closed:
             raise HilbridgeError("network already closed")
         if self._notifier is None and not self._paused:
-            self._notifier = can.Notifier(self.bus, [self._on_message], timeout=self._poll_s)
+            self._notifier = can.Notifier(self.bus, [self._listener], timeout=self._poll_s)
         return self
 
     def pause_thread(self) -> None:
@@ -97,7 +128,7 @@ class Network:
         if not self._paused or self._closed:
             return
         self._paused = False
-        self._notifier = can.Notifier(self.bus, [self._on_message], timeout=self._poll_s)
+        self._notifier = can.Notifier(self.bus, [self._listener], timeout=self._poll_s)
 
     @property
     def paused(self) -> bool:
@@ -109,10 +140,19 @@ class Network:
 
         Only while the thread is paused (see :meth:`pause_thread`). Returns whether a frame came.
         The frame is handled exactly as the notifier thread would (recording, counters, subscribers).
+
+        Raises:
+            BusError: ``bus.recv`` failed (now, or on the notifier thread before it was paused).
         """
         if not self._paused or self._closed:
             raise HilbridgeError("poll() needs a paused, open network (the notifier thread receives otherwise)")
-        msg = self.bus.recv(timeout_s)
+        if self._bus_error is not None:
+            self.raise_if_bus_error()
+        try:
+            msg = self.bus.recv(timeout_s)
+        except Exception as exc:  # noqa: BLE001 - whatever the backend raises, it is the bus failing
+            self.counters.bus_errors += 1
+            raise self._bus_error_of(exc) from exc
         if msg is None:
             return False
         self._on_message(msg)
@@ -147,6 +187,45 @@ class Network:
     def running(self) -> bool:
         """Started and not closed: frames are being received and routed (by the thread or by poll)."""
         return (self._notifier is not None or self._paused) and not self._closed
+
+    # --- errors of the bus -------------------------------------------------------------------
+    def _bus_error_of(self, exc: BaseException) -> BusError:
+        return BusError(f"bus error on {self.bus.channel_info}: receive failed: {type(exc).__name__}: {exc}")
+
+    def _on_bus_error(self, exc: Exception) -> None:
+        # notifier thread: keep the first error until a waiter raises it, then wake the waiters
+        err = self._bus_error_of(exc)
+        err.__cause__ = exc
+        with self._error_lock:
+            self.counters.bus_errors += 1
+            if self._bus_error is None:
+                self._bus_error = err
+            watchers = tuple(self._error_watchers)
+        log.debug("bus error kept: %s", err)
+        for wake in watchers:
+            wake()
+
+    def raise_if_bus_error(self) -> None:
+        """Raise the bus error kept since the last call, if any (once: it is then cleared).
+
+        Raises:
+            BusError: ``bus.recv`` failed on the notifier thread; its ``__cause__`` is python-can's exception.
+        """
+        with self._error_lock:
+            err, self._bus_error = self._bus_error, None
+        if err is not None:
+            raise err
+
+    def watch_bus_errors(self, wake: Callable[[], None]) -> None:
+        """Call ``wake()`` (on the notifier thread, no lock held) when a bus error is kept: a waiter
+        wakes up and calls :meth:`raise_if_bus_error`. ``wake`` must only signal, not block."""
+        with self._error_lock:
+            self._error_watchers.append(wake)
+
+    def unwatch_bus_errors(self, wake: Callable[[], None]) -> None:
+        with self._error_lock:
+            if wake in self._error_watchers:
+                self._error_watchers.remove(wake)
 
     # --- routing ----------------------------------------------------------------------------
     def subscribe(self, cob_id: int, callback: Subscriber) -> None:
@@ -194,6 +273,9 @@ class Network:
 
         ``before_send`` runs under the routing lock right before the frame goes out: the cycle
         uses it to open the collection window of a SYNC so that no reply can slip in between.
+
+        Raises:
+            BusError: the bus refused the frame (python-can's ``CanError`` is the cause).
         """
         if self._closed:
             raise HilbridgeError(f"network closed, cannot send {frame}")
@@ -202,7 +284,11 @@ class Network:
         with self._lock:
             if before_send is not None:
                 before_send()
-            self.bus.send(msg)
+            try:
+                self.bus.send(msg)
+            except (can.CanError, OSError) as exc:
+                raise BusError(f"bus error on {self.bus.channel_info}: cannot send {frame}: "
+                               f"{type(exc).__name__}: {exc}") from exc
             self.counters.sent += 1
             if self.recorder is not None:
                 self.recorder.write(msg)

@@ -3,6 +3,7 @@
 The consumer side keeps, per watched node, the last NMT state and when it was heard, and a
 boot-up event so that bring-up can wait for the boot-ups that follow a reset communication.
 The master's own heartbeat is a python-can periodic task (one thread, stopped with the network).
+A bus error kept by the network ends a wait at once with :class:`~hilbridge.errors.BusError`.
 """
 
 from __future__ import annotations
@@ -47,11 +48,17 @@ class NmtMaster:
         self._heartbeat_task: can.broadcastmanager.CyclicSendTaskABC | None = None
         for n in self.node_ids:
             network.subscribe(FunctionCode.HEARTBEAT + n, self._on_heartbeat)
+        network.watch_bus_errors(self._wake)
 
     def close(self) -> None:
         self.stop_heartbeat()
+        self.network.unwatch_bus_errors(self._wake)
         for n in self.node_ids:
             self.network.unsubscribe(FunctionCode.HEARTBEAT + n, self._on_heartbeat)
+
+    def _wake(self) -> None:
+        with self._cond:
+            self._cond.notify_all()
 
     def _on_heartbeat(self, frame: Frame, stamp: float) -> None:
         try:
@@ -86,11 +93,16 @@ class NmtMaster:
             return frozenset(self._booted)
 
     def wait_bootup(self, node_ids: Iterable[int], timeout_s: float) -> frozenset[int]:
-        """Wait until every node sent its boot-up or the timeout passes; returns those that did."""
+        """Wait until every node sent its boot-up or the timeout passes; returns those that did.
+
+        Raises:
+            BusError: the bus failed (before or during the wait).
+        """
         wanted = set(node_ids)
         deadline = time.monotonic() + timeout_s
         with self._cond:
             while not wanted <= self._booted:
+                self.network.raise_if_bus_error()
                 left = deadline - time.monotonic()
                 if left <= 0:
                     break
@@ -98,10 +110,15 @@ class NmtMaster:
             return frozenset(wanted & self._booted)
 
     def wait_state(self, node_id: int, state: NmtState, timeout_s: float) -> bool:
-        """Wait for a heartbeat of ``node_id`` reporting ``state``; False on timeout."""
+        """Wait for a heartbeat of ``node_id`` reporting ``state``; False on timeout.
+
+        Raises:
+            BusError: the bus failed (before or during the wait).
+        """
         deadline = time.monotonic() + timeout_s
         with self._cond:
             while (seen := self._seen.get(node_id)) is None or seen.state != state:
+                self.network.raise_if_bus_error()
                 left = deadline - time.monotonic()
                 if left <= 0:
                     return False

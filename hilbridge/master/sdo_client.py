@@ -5,21 +5,40 @@ conversation: send a request, wait for the answer of the server on 0x580 + node,
 continue. A server abort raises :class:`SdoAbortError` with the server's code; a wrong answer
 (other object, wrong toggle, wrong size) aborts the transfer locally and raises the same error
 with the code the client sent; no answer in time sends abort 0x05040000 and raises
-:class:`SdoTimeoutError`. Every error names the node and the object.
+:class:`SdoTimeoutError`; a failing bus raises :class:`BusError` at once (the network wakes the
+wait). Every error names the node and the object.
+
+:meth:`SdoClient.read` and :meth:`SdoClient.write` take the size and signedness of an object
+from the node's object dictionary (the EDS, :func:`hilbridge.protocol.od.load_dictionary`);
+``upload`` and ``download`` move raw bytes, for objects the dictionary lacks.
+
+canopen's ``SdoClient`` is not used: its abort frame leaves index and sub-index zero (the
+scripted conversations check CiA 301's multiplexer byte for byte), and it only waits on its own
+queue, while in the cyclic phase this client receives on the calling thread (``Network.poll``).
 """
 
 from __future__ import annotations
 
+import functools
 import queue
 import time
+from pathlib import Path
 
-from hilbridge.errors import HilbridgeError, ProtocolError, SdoAbortError, SdoTimeoutError
+from hilbridge.errors import HilbridgeError, ProtocolError, SdoAbortError, SdoTimeoutError, UnknownObjectError
 from hilbridge.protocol import codec
 from hilbridge.protocol.codec import SdoKind, SdoMessage
 from hilbridge.protocol.constants import FunctionCode, SdoAbort, describe
 from hilbridge.protocol.frames import Frame
+from hilbridge.protocol.od import DeviceDictionary, ObjectInfo, load_dictionary
 
 from .network import Network
+
+
+@functools.lru_cache(maxsize=None)
+def dictionary_for(node_id: int, eds_path: str | Path | None = None) -> DeviceDictionary:
+    """The object dictionary of ``node_id`` from the EDS (default: the hilbridge joint drive's),
+    parsed once per node and file (the records are immutable)."""
+    return load_dictionary(node_id, eds_path)
 
 
 class SdoClient:
@@ -29,41 +48,96 @@ class SdoClient:
         network: the started network.
         node_id: the server's node id (1..127).
         timeout_s: how long to wait for each answer of the server (s).
+        dictionary: the server's object dictionary; None: the hilbridge joint drive's EDS.
     """
 
     #: default response timeout (s); CiA 301 leaves it to the application, drives answer in < 10 ms
     TIMEOUT_S = 0.5
 
-    def __init__(self, network: Network, node_id: int, *, timeout_s: float | None = None):
+    def __init__(self, network: Network, node_id: int, *, timeout_s: float | None = None,
+                 dictionary: DeviceDictionary | None = None):
         self.network = network
         self.node_id = node_id
         self.timeout_s = self.TIMEOUT_S if timeout_s is None else timeout_s
-        self._rx: queue.Queue[Frame] = queue.Queue()
+        self._dictionary = dictionary
+        self._rx: queue.Queue[Frame | None] = queue.Queue()  # None: woken for a bus error
         self._cob_rx = FunctionCode.SDO_TX + node_id  # server -> client
         network.subscribe(self._cob_rx, self._on_frame)
+        network.watch_bus_errors(self._wake)
 
     def close(self) -> None:
         self.network.unsubscribe(self._cob_rx, self._on_frame)
+        self.network.unwatch_bus_errors(self._wake)
 
     def _on_frame(self, frame: Frame, _stamp: float) -> None:
         self._rx.put(frame)
 
-    # --- typed helpers ----------------------------------------------------------------------
+    def _wake(self) -> None:
+        self._rx.put(None)
+
+    # --- values, typed by the object dictionary ----------------------------------------------
+    @property
+    def dictionary(self) -> DeviceDictionary:
+        if self._dictionary is None:
+            self._dictionary = dictionary_for(self.node_id)
+        return self._dictionary
+
+    def object_info(self, index: int, sub: int = 0) -> ObjectInfo:
+        """The dictionary's record of an object.
+
+        Raises:
+            UnknownObjectError: the dictionary has no such object (node and object named).
+        """
+        info = self.dictionary.get(index, sub)
+        if info is None:
+            raise UnknownObjectError(self.node_id, index, sub)
+        return info
+
+    def read(self, index: int, sub: int = 0) -> int:
+        """Upload an integer object, its size and signedness from the dictionary.
+
+        A server may answer more bytes than the type has (some send 4 for any expedited
+        object); the extra bytes are dropped, as canopen does. Fewer is an error.
+        """
+        info = self._integer(index, sub)
+        data = self.upload(index, sub)
+        size = (info.bit_length or 0) // 8
+        if len(data) < size:
+            raise ProtocolError(f"node {self.node_id}: 0x{index:04X}:{sub:02X} ({info.name}) answered "
+                                f"{len(data)} byte(s), the dictionary says {size}")
+        return int.from_bytes(data[:size], "little", signed=info.signed)
+
+    def write(self, index: int, sub: int, value: int) -> None:
+        """Download an integer object, its size and signedness from the dictionary.
+
+        Raises:
+            ProtocolError: the value does not fit the object's type (nothing is sent).
+        """
+        info = self._integer(index, sub)
+        value = int(value)
+        low, high = info.type_min, info.type_max
+        assert low is not None and high is not None  # _integer checked the type
+        if not low <= value <= high:
+            raise ProtocolError(f"node {self.node_id}: 0x{index:04X}:{sub:02X} ({info.name}): {value} does not fit "
+                                f"its type ({info.bit_length}-bit {'signed' if info.signed else 'unsigned'}, "
+                                f"{low}..{high})")
+        self.download(index, sub, value.to_bytes((info.bit_length or 0) // 8, "little", signed=info.signed))
+
+    def _integer(self, index: int, sub: int) -> ObjectInfo:
+        info = self.object_info(index, sub)
+        if info.type_min is None:
+            raise ProtocolError(f"node {self.node_id}: 0x{index:04X}:{sub:02X} ({info.name}) is not an integer "
+                                f"object (data type 0x{info.data_type:04X}); use upload/download for its bytes")
+        return info
+
+    # --- raw integers, for objects outside the dictionary --------------------------------------
     def read_uint(self, index: int, sub: int = 0) -> int:
-        """Upload and interpret the bytes as an unsigned little-endian integer."""
+        """Upload and interpret all bytes received as an unsigned little-endian integer."""
         return int.from_bytes(self.upload(index, sub), "little", signed=False)
 
     def read_int(self, index: int, sub: int = 0) -> int:
-        """Upload and interpret the bytes as a signed little-endian integer."""
+        """Upload and interpret all bytes received as a signed little-endian integer."""
         return int.from_bytes(self.upload(index, sub), "little", signed=True)
-
-    def write_uint(self, index: int, sub: int, value: int, size: int) -> None:
-        """Download ``value`` as an unsigned integer of ``size`` bytes."""
-        self.download(index, sub, int(value).to_bytes(size, "little", signed=False))
-
-    def write_int(self, index: int, sub: int, value: int, size: int) -> None:
-        """Download ``value`` as a signed integer of ``size`` bytes."""
-        self.download(index, sub, int(value).to_bytes(size, "little", signed=True))
 
     # --- transfers --------------------------------------------------------------------------
     def upload(self, index: int, sub: int = 0) -> bytes:
@@ -139,16 +213,27 @@ class SdoClient:
         return msg
 
     def _answer(self) -> Frame:
-        if not self.network.paused:
-            return self._rx.get(timeout=self.timeout_s)
-        # the network's thread is paused (cyclic phase): receive on this thread
+        # raises queue.Empty on timeout, BusError as soon as the bus fails
+        network = self.network
         deadline = time.monotonic() + self.timeout_s
-        while self._rx.empty():
+        if not network.paused:
+            while True:
+                network.raise_if_bus_error()
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise queue.Empty
+                frame = self._rx.get(timeout=left)
+                if frame is not None:
+                    return frame
+        # the network's thread is paused (cyclic phase): receive on this thread (poll raises BusError)
+        while True:
+            while not self._rx.empty():
+                if (frame := self._rx.get_nowait()) is not None:
+                    return frame
             left = deadline - time.monotonic()
             if left <= 0:
                 raise queue.Empty
-            self.network.poll(left)
-        return self._rx.get_nowait()
+            network.poll(left)
 
     def _send_abort(self, index: int, sub: int, code: int) -> None:
         try:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from hilbridge.errors import SdoAbortError, SdoTimeoutError
+from hilbridge.errors import ProtocolError, SdoAbortError, SdoTimeoutError, UnknownObjectError
 from hilbridge.master.network import Network
 from hilbridge.master.nmt import NmtMaster
 from hilbridge.master.sdo_client import SdoClient
@@ -37,17 +37,65 @@ def test_expedited_upload_u16_and_signed():
     assert run(script, lambda s: (s.read_uint(0x6041), s.read_int(0x2022))) == (0x0237, -2)
 
 
-def test_expedited_download_sizes():
+def test_read_takes_signedness_from_the_dictionary():
+    # 0x2022 joint torque is INTEGER16 in the EDS, 0x6041 statusword UNSIGNED16
+    script = [tx(RX, "4022200000000000"), rx(TX, "4B222000FEFF0000"),
+              tx(RX, "4041600000000000"), rx(TX, "4B416000FEFF0000")]
+    assert run(script, lambda s: (s.read(0x2022), s.read(0x6041))) == (-2, 0xFFFE)
+
+
+def test_read_drops_padding_of_a_server_that_answers_four_bytes():
+    # expedited, size not indicated (0x42): 4 data bytes for an INTEGER16 object
+    script = [tx(RX, "4022200000000000"), rx(TX, "42222000FEFFFFFF")]
+    assert run(script, lambda s: s.read(0x2022)) == -2
+
+
+def test_read_of_too_few_bytes_is_an_error():
+    script = [tx(RX, "4076600000000000"), rx(TX, "4F76600001000000")]  # 1 byte for UNSIGNED32
+    with pytest.raises(ProtocolError, match=r"node 3: 0x6076:00 .* answered 1 byte\(s\), the dictionary says 4"):
+        run(script, lambda s: s.read(0x6076))
+
+
+def test_expedited_download_sizes_from_the_dictionary():
+    # INTEGER8, UNSIGNED16, UNSIGNED32: the command byte (0x2F, 0x2B, 0x23) says the size
     script = [
         tx(RX, "2F6060000A000000"), rx(TX, "6060600000000000"),
+        tx(RX, "2F606000FE000000"), rx(TX, "6060600000000000"),
         tx(RX, "2B72600088130000"), rx(TX, "6072600000000000"),
-        tx(RX, "2300141A83010080"), rx(TX, "6000141A00000000"),
+        tx(RX, "2300140183010080"), rx(TX, "6000140100000000"),
     ]
     def go(s):
-        s.write_uint(0x6060, 0, 10, 1)
-        s.write_uint(0x6072, 0, 5000, 2)
-        s.write_uint(0x1400, 0x1A, 0x80000183, 4)
+        s.write(0x6060, 0, 10)
+        s.write(0x6060, 0, -2)  # signed: two's complement in one byte
+        s.write(0x6072, 0, 5000)
+        s.write(0x1400, 1, 0x80000183)
     run(script, go)
+
+
+def test_raw_download_of_an_object_outside_the_dictionary():
+    script = [tx(RX, "2300141A83010080"), rx(TX, "6000141A00000000")]
+    run(script, lambda s: s.download(0x1400, 0x1A, (0x80000183).to_bytes(4, "little")))
+
+
+def test_object_missing_from_the_dictionary_is_named_and_nothing_is_sent():
+    with pytest.raises(UnknownObjectError) as info:
+        run([], lambda s: s.write(0x1400, 0x1A, 1))
+    assert isinstance(info.value, LookupError)
+    assert str(info.value).startswith("node 3: object 0x1400:1A is not in its object dictionary")
+    with pytest.raises(UnknownObjectError, match="node 3: object 0x4321:00"):
+        run([], lambda s: s.read(0x4321))
+
+
+def test_value_outside_the_type_is_refused_before_sending():
+    with pytest.raises(ProtocolError, match=r"node 3: 0x6072:00 \(Max torque\): 65536 does not fit .* 0..65535"):
+        run([], lambda s: s.write(0x6072, 0, 0x10000))
+    with pytest.raises(ProtocolError, match=r"-129 does not fit its type \(8-bit signed, -128..127\)"):
+        run([], lambda s: s.write(0x6060, 0, -129))
+
+
+def test_string_object_needs_upload():
+    with pytest.raises(ProtocolError, match="0x1008:00 .* is not an integer object"):
+        run([], lambda s: s.read(0x1008))
 
 
 def test_segmented_upload_device_name():
