@@ -1,7 +1,8 @@
 """Emulated CANopen joint drives (CiA 301 + CiA 402, cyclic synchronous torque) on python-can.
 
-``DriveNode`` is one drive's behaviour as a plain state machine (frames in, frames out);
-``DriveHost`` hosts the drives of all joints on one bus around one plant.
+``DriveNode`` is one drive's behaviour as a plain state machine (frames in, frames out), a
+facade over its parts: ``sdo_server``, ``nmt_slave``, ``pdo_engine``, ``cia402_axis`` and
+``emcy`` (see ``node``); ``DriveHost`` hosts the drives of all joints on one bus around one plant.
 """
 
 from .host import DriveHost, HostCounters, PlantPort

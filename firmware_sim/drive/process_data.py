@@ -7,7 +7,9 @@ What was the rest of this module (RPDO/TPDO handling, the plant's sample) is now
 from __future__ import annotations
 
 from hilbridge.protocol import pdo
-from hilbridge.protocol.constants import OD_RPDO_COMM, OD_RPDO_MAP, OD_TPDO_COMM, OD_TPDO_MAP, PDO_COB_DISABLED, FunctionCode
+from hilbridge.protocol.constants import (
+    OD_RPDO_COMM, OD_RPDO_MAP, OD_TPDO_COMM, OD_TPDO_MAP, PDO_COB_DISABLED, PDO_COB_NO_RTR, FunctionCode,
+)
 
 from . import pdo_rules
 from .objects import Value
@@ -28,5 +30,5 @@ def layout_overrides(cfg: pdo.NodePdos, n_pdos: int = pdo_rules.N_PDOS) -> dict[
                     out[(mapi + k, j)] = es[j - 1].to_raw() if j <= len(es) else 0
             else:
                 base = (FunctionCode.RPDO1 if comm == OD_RPDO_COMM else FunctionCode.TPDO1) + 0x100 * k
-                out[(comm + k, 1)] = PDO_COB_DISABLED | pdo.PDO_COB_NO_RTR | (base + cfg.node_id)
+                out[(comm + k, 1)] = PDO_COB_DISABLED | PDO_COB_NO_RTR | (base + cfg.node_id)
     return out
