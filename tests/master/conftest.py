@@ -5,38 +5,41 @@ from __future__ import annotations
 import threading
 import time
 
-import can
 import pytest
+
+from .leaks import TrackedBus, new_threads, open_buses, running_notifiers
 
 
 @pytest.fixture(autouse=True)
-def no_leaks():
-    """Fail a test that leaves a thread (notifier, periodic task, emulator), or a notifier, running."""
+def made_buses() -> list[TrackedBus]:
+    """The buses this test made through ``buses`` (for the leak checks)."""
+    return []
+
+
+@pytest.fixture(autouse=True)
+def no_leaks(made_buses):
+    """Fail a test that leaves a thread (notifier, periodic task, emulator) running, or a
+    notifier on one of its buses not stopped."""
     before = set(threading.enumerate())
-    pairs_before = list(can.Notifier._registry.pairs)
     yield
-    deadline = time.monotonic() + 2.0
-    while True:
-        extra = [t for t in threading.enumerate() if t not in before and t.is_alive()]
-        if not extra or time.monotonic() > deadline:
-            break
-        time.sleep(0.01)
+    extra = new_threads(before)
     assert not extra, f"test left threads running: {[t.name for t in extra]}"
-    left = [p for p in can.Notifier._registry.pairs if p not in pairs_before and not p.notifier.stopped]
-    assert not left, f"test left notifiers running on: {[p.bus.channel_info for p in left]}"
+    left = [b.channel_info for b in made_buses if running_notifiers([b])]
+    assert not left, f"test left notifiers running on: {left}"
 
 
 @pytest.fixture
-def buses():
-    """Factory of buses that must be shut down by the test (fails otherwise, and shuts them down)."""
-    made: list[can.BusABC] = []
+def buses(made_buses, virtual_channel):
+    """Factory of virtual buses (on the test's channel unless given) that the test must shut
+    down (fails otherwise, and shuts them down)."""
 
-    def make(bus: can.BusABC) -> can.BusABC:
-        made.append(bus)
+    def make(channel: str | None = None) -> TrackedBus:
+        bus = TrackedBus(channel or virtual_channel)
+        made_buses.append(bus)
         return bus
 
     yield make
-    left = [b for b in made if not b._is_shutdown]
+    left = open_buses(made_buses)
     for b in left:
         b.shutdown()
     assert not left, f"test left buses open: {[b.channel_info for b in left]}"

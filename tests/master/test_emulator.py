@@ -1,25 +1,16 @@
 """The master against the project's emulated drives (``firmware_sim.drive.DriveHost``) on the
-python-can virtual bus, with a tiny fake plant implementing the contract's PlantPort.
-
-Skipped while ``firmware_sim.drive`` does not provide ``DriveHost``.
-"""
+python-can virtual bus, with a tiny fake plant implementing the contract's PlantPort."""
 
 from __future__ import annotations
 
-import inspect
-
-import can
 import numpy as np
 import pytest
 
+from firmware_sim.drive import DriveHost
 from hilbridge.errors import BringUpError, DriveFaultError
 from hilbridge.master import BringUpConfig, ClockMode, Master, MasterConfig, replay
+from hilbridge.protocol.od import load_dictionary
 from hilbridge.signals import DriveCommands, DriveMeasurements
-
-drive_mod = pytest.importorskip("firmware_sim.drive")
-DriveHost = getattr(drive_mod, "DriveHost", None)
-if DriveHost is None:
-    pytest.skip("firmware_sim.drive has no DriveHost yet", allow_module_level=True)
 
 NODES = (1, 2)
 PERIOD_S = 0.001
@@ -35,7 +26,8 @@ class FakePlant:
         self.taus: list[np.ndarray] = []
 
     def sense(self) -> DriveMeasurements:
-        return DriveMeasurements(self.q.copy(), self.q.copy(), 0.5 * self.q, np.zeros(self.n_joints))
+        return DriveMeasurements(link_position_rad=self.q.copy(), motor_position_rad=self.q.copy(),
+                                 joint_torque_nm=0.5 * self.q, joint_torque_rate_nm_per_s=np.zeros(self.n_joints))
 
     def advance(self, motor_torque_nm: np.ndarray, period_s: float) -> None:
         tau = np.asarray(motor_torque_nm, dtype=float)
@@ -44,44 +36,29 @@ class FakePlant:
         self.q += self.w * period_s
 
 
-def _identity():
+def identity() -> tuple[int, int]:
     """(vendor, product) the emulated drive reports: the EDS defaults, through the protocol's od module."""
-    from hilbridge.protocol.od import load_dictionary  # noqa: PLC0415
-
     defaults = load_dictionary(1).defaults()
     return int(defaults[(0x1018, 1)]), int(defaults[(0x1018, 2)])
 
 
-def _host(bus, plant):
-    params = inspect.signature(DriveHost).parameters
-    kwargs = {}
-    if "clock" in params:
-        kwargs["clock"] = "lockstep"
-    return DriveHost(bus, plant, NODES, PERIOD_S, **kwargs)
+def make_host(bus, plant, nodes=NODES, **kw) -> DriveHost:
+    return DriveHost(bus, plant, nodes, PERIOD_S, clock="lockstep", **kw)
 
 
 @pytest.fixture
-def emu(virtual_channel, buses):
+def emu(buses):
     plant = FakePlant(len(NODES))
-    drive_bus = buses(can.Bus(interface="virtual", channel=virtual_channel))
-    master_bus = buses(can.Bus(interface="virtual", channel=virtual_channel))
-    host = _host(drive_bus, plant)
-    if hasattr(host, "__enter__"):
-        host.__enter__()
-    elif hasattr(host, "start"):
-        host.start()
-    yield host, plant, master_bus
-    for name in ("__exit__", "close", "stop", "shutdown"):
-        if hasattr(host, name):
-            getattr(host, name)(*((None, None, None) if name == "__exit__" else ()))
-            break
+    drive_bus, master_bus = buses(), buses()
+    with make_host(drive_bus, plant) as host:
+        yield host, plant, master_bus
     master_bus.shutdown()
     drive_bus.shutdown()
 
 
-def config(**kw):
-    vendor, product = _identity()
-    return MasterConfig(BringUpConfig(NODES, vendor, product, torque_limit_nm=20.0, bootup_timeout_s=1.0),
+def config(nodes=NODES, **kw):
+    vendor, product = identity()
+    return MasterConfig(BringUpConfig(tuple(nodes), vendor, product, torque_limit_nm=20.0, bootup_timeout_s=1.0),
                         period_s=PERIOD_S, mode=ClockMode.LOCKSTEP, **kw)
 
 
@@ -115,13 +92,11 @@ def test_emulator_wrong_identity(emu):
 
 def test_emulator_fault_via_emcy(emu):
     host, _, bus = emu
-    inject = getattr(host, "inject_fault", None)
-    if inject is None:
-        pytest.skip("DriveHost has no inject_fault hook")
-    with pytest.raises(DriveFaultError):
+    with pytest.raises(DriveFaultError, match="node 2"):
         with Master(bus, config()) as m:
             m.bring_up()
             for k in range(50):
                 m.exchange(DriveCommands(np.zeros(len(NODES))))
                 if k == 5:
-                    inject(2)
+                    host.inject_fault(2)
+    assert m.cycle.counters.cycles < 50  # it stopped the run, not the end of the loop

@@ -1,8 +1,6 @@
 """Polling mode of the cyclic phase (``MasterConfig.poll_cycle``) against the emulated drives:
 same frames, replay and measurements as the threaded mode; faults still raise at the next
 cycle; shutdown after polling leaves the drives safe.
-
-Skipped while ``firmware_sim.drive`` does not provide ``DriveHost``.
 """
 
 from __future__ import annotations
@@ -20,7 +18,7 @@ from hilbridge.master.network import Network
 from hilbridge.protocol.constants import Cia402State, NmtState
 from hilbridge.signals import DriveCommands
 
-from .test_emulator import NODES, FakePlant, _host, config
+from .test_emulator import NODES, FakePlant, config, identity, make_host
 
 CYCLES = 300
 
@@ -28,9 +26,8 @@ CYCLES = 300
 @contextlib.contextmanager
 def _emulator(channel: str, buses):
     plant = FakePlant(len(NODES))
-    drive_bus = buses(can.Bus(interface="virtual", channel=channel))
-    master_bus = buses(can.Bus(interface="virtual", channel=channel))
-    host = _host(drive_bus, plant)
+    drive_bus, master_bus = buses(channel), buses(channel)
+    host = make_host(drive_bus, plant)
     host.start()
     try:
         yield host, plant, master_bus
@@ -138,19 +135,20 @@ def test_sdo_while_polling(virtual_channel, buses):
     """An SDO transfer in the cyclic phase receives by polling (no thread to hand the answer over)."""
     from hilbridge.protocol.constants import OD_CONTROLWORD  # noqa: PLC0415
 
-    with _emulator(virtual_channel, buses) as (_, _, bus):
+    with _emulator(virtual_channel, buses) as (host, _, bus):
         with Master(bus, config()) as m:
             m.bring_up()
             m.exchange(None)
             assert m.network.paused
-            assert m.sdos[1].read_uint(OD_CONTROLWORD, 0) >= 0
+            # the drive's own value, and the one bring-up left there (enable operation)
+            assert m.sdos[1].read_uint(OD_CONTROLWORD, 0) == host.nodes[1].store.get(OD_CONTROLWORD) == 0x000F
+            assert m.sdos[2].read_uint(0x1018, 1) == identity()[0]
             m.exchange(None)
             assert m.cycle.last_sample.complete
 
 
 def test_network_pause_resume_poll(virtual_channel, buses):
-    a = buses(can.Bus(interface="virtual", channel=virtual_channel))
-    b = buses(can.Bus(interface="virtual", channel=virtual_channel))
+    a, b = buses(virtual_channel), buses(virtual_channel)
     got = []
     net = Network(a).start()
     try:
