@@ -27,8 +27,8 @@ import can
 from firmware_sim.drive import DriveHost
 from firmware_sim.physics import build_plant
 from hilbridge.busopen import BusSettings, open_bus, settings_from_config
-from hilbridge.config import HilConfig
-from hilbridge.errors import BusError
+from hilbridge.config import UNTIMED_INTERFACES, HilConfig
+from hilbridge.errors import BusError, BusLoadError
 from hilbridge.master import BringUpConfig, ClockMode, Master, MasterConfig
 from hilbridge.protocol import busload
 from hilbridge.protocol.constants import NmtCommand
@@ -57,7 +57,7 @@ def master_config(cfg: HilConfig) -> MasterConfig:
     mode = ClockMode.LOCKSTEP if b.clock == "lockstep" else ClockMode.REALTIME
     return MasterConfig(bringup=bring, period_s=cfg.control.period_s, mode=mode,
                         deadline_s=b.tpdo_deadline_s if mode == ClockMode.LOCKSTEP else None,
-                        max_consecutive_misses=b.max_consecutive_misses)
+                        max_consecutive_misses=b.max_consecutive_misses, pdo_layout=cfg.pdo_layout())
 
 
 class BusLink:
@@ -101,18 +101,26 @@ def bus_link_factory(cfg: HilConfig, *, out_dir: Path, embedded: bool, settings:
 
 def bus_summary(cfg: HilConfig, *, interface: str, channel: str | None, embedded: bool) -> dict:
     """The ``bus`` entry of summary.json; warns on stderr when the layout would not fit a real bus."""
-    _warn_if_over_budget(cfg)
+    _warn_if_over_budget(cfg, interface)
     return {"bus": {"interface": interface, "channel": channel or cfg.bus.channel, "clock": cfg.bus.clock,
                     "embedded_drives": embedded}}
 
 
-def _warn_if_over_budget(cfg: HilConfig) -> None:
-    b = busload.budget(busload.default_frames(cfg.n_joints, first_node=cfg.node_ids[0]),
-                       1.0 / cfg.control.period_s, cfg.bus.bitrate_bit_per_s)
-    if not b.fits():
-        print(f"[hilbridge] warning: this PDO layout needs {b.load:.0%} of a {cfg.bus.bitrate_bit_per_s} bit/s bus "
-              f"at {1.0 / cfg.control.period_s:g} Hz (limit 70 %); fine on a virtual bus, not on a real one "
-              "(see 'hilbridge busload --config ...')", file=sys.stderr)
+def _warn_if_over_budget(cfg: HilConfig, interface: str | None = None) -> None:
+    """The configured PDO layout against the bus budget: on a bus with a bit rate a layout over the
+    limit is an error (the config check on load applies to the config's own interface only, the
+    command line may name another); on a virtual bus a warning."""
+    interface = interface or cfg.bus.interface
+    limit = cfg.bus.pdo.load_limit_percent / 100
+    rate_hz = 1.0 / cfg.control.period_s
+    b = busload.budget_for_layout(cfg.pdo_layout(), rate_hz, cfg.bus.bitrate_bit_per_s)
+    if b.fits(limit):
+        return
+    text = (f"the PDO layout needs {b.load:.0%} of a {cfg.bus.bitrate_bit_per_s} bit/s bus at {rate_hz:g} Hz "
+            f"(limit {limit:.0%}; see 'hilbridge busload --config ...')")
+    if interface not in UNTIMED_INTERFACES:
+        raise BusLoadError(f"{text}: too much for the {interface} bus")
+    print(f"[hilbridge] warning: {text}; fine on a {interface} bus, not on a real one", file=sys.stderr)
 
 
 def make_bus_factory(cfg: HilConfig, robot, *, out_dir: Path, embedded: bool, settings: BusSettings | None = None,

@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import can
@@ -19,6 +20,7 @@ from hilbridge.errors import HilbridgeError, SdoAbortError
 from hilbridge.protocol import codec
 from hilbridge.protocol.cia402 import Command
 from hilbridge.protocol.constants import OD_CONSUMER_HEARTBEAT, OD_CONTROLWORD, NmtCommand
+from hilbridge.protocol.pdo import NodePdos
 from hilbridge.signals import DriveCommands, DriveMeasurements
 
 from .bringup import BringUpConfig, BringUpReport, bring_up
@@ -59,6 +61,8 @@ class MasterConfig:
     sdo_timeout_s: float = 0.5
     shutdown_sdo_timeout_s: float = 0.1
     poll_cycle: bool = True
+    pdo_layout: Mapping[int, NodePdos] | None = None
+    """The PDO layout to configure, per node (``HilConfig.pdo_layout()``); None: the default layout."""
 
 
 @dataclass(slots=True)
@@ -85,7 +89,7 @@ class Master:
     def __init__(self, bus: can.BusABC, config: MasterConfig, *, log_path: str | os.PathLike[str] | None = None):
         self.config = config
         self.node_ids = tuple(config.bringup.node_ids)
-        self.layout: CycleLayout = make_layout(self.node_ids)
+        self.layout: CycleLayout = make_layout(self.node_ids, config.pdo_layout)
         recorder = FrameRecorder(log_path) if log_path is not None else None
         self.network = Network(bus, recorder=recorder)
         self.nmt = NmtMaster(self.network, self.node_ids)
@@ -115,7 +119,17 @@ class Master:
     def bring_up(self) -> BringUpReport:
         """Discover, check, configure, start and enable every drive (see :mod:`.bringup`)."""
         self.network.start()
-        return bring_up(self.nmt, self.sdos, self.layout.nodes, self.config.bringup, self.report)
+        report = bring_up(self.nmt, self.sdos, self.layout.nodes, self.config.bringup, self.report)
+        self._scale_from_drives()
+        return report
+
+    def _scale_from_drives(self) -> None:
+        # signals scaled per mille of a rated value (0x6078 of 0x6075) use the drive's own value
+        rated = {(n, key): float(self.sdos[n].read(*key))
+                 for n, keys in self.layout.rated_objects().items() for key in keys}
+        if rated:
+            self.layout = make_layout(self.node_ids, self.layout.nodes, rated=rated)
+            self.cycle.layout = self.layout
 
     # --- cycle (delegates) ----------------------------------------------------------------------
     # The cyclic phase receives on the calling thread (see ``MasterConfig.poll_cycle``): the first
