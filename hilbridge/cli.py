@@ -20,7 +20,7 @@ def _load(args, *, periods: int | None = None):
     from hilbridge.errors import ConfigError
 
     cfg = load_config(args.config)
-    if periods:
+    if periods is not None:
         if periods < 1:
             raise ConfigError(f"--periods must be >= 1, got {periods}")
         cfg = dataclasses.replace(cfg, experiment=dataclasses.replace(cfg.experiment, periods=periods))
@@ -134,9 +134,11 @@ def cmd_busload(args) -> int:
     if args.config:
         from hilbridge.config import load_config
 
-        cfg = load_config(args.config)
-        argv = ["--joints", str(cfg.n_joints), "--rate-hz", f"{1.0 / cfg.control.period_s:g}",
-                "--bitrate", str(cfg.bus.bitrate_bit_per_s), *argv]
+        cfg = load_config(args.config, check_bus_load=False)  # report on a layout that does not fit
+        argv = ["--config", args.config, "--rate-hz", f"{1.0 / cfg.control.period_s:g}",
+                "--bitrate", str(cfg.bus.bitrate_bit_per_s), "--limit", f"{cfg.bus.pdo.load_limit_percent / 100:g}",
+                *argv]
+        return busload.main(argv, load_layout=lambda _path: cfg.pdo_layout())
     return busload.main(argv)
 
 

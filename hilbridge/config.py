@@ -348,10 +348,15 @@ class HilConfig:
             nodes = self.pdo_layout()
         except ProtocolError as err:
             raise ConfigError(str(err), path=self.source_path, key="bus.pdo") from err
+
+    def check_bus_load(self) -> None:
+        """ConfigError if the PDO layout does not fit ``bus.pdo.load_limit_percent`` of the
+        configured bus at the control rate (interfaces without a bit rate are not checked)."""
+        p = self.bus.pdo
         if self.bus.interface in UNTIMED_INTERFACES:
             return
         rate_hz = 1.0 / self.control.period_s
-        b = busload.budget_for_layout(nodes, rate_hz, self.bus.bitrate_bit_per_s)
+        b = busload.budget_for_layout(self.pdo_layout(), rate_hz, self.bus.bitrate_bit_per_s)
         if not b.fits(p.load_limit_percent / 100):
             raise ConfigError(
                 f"the PDO layout needs {100 * b.load:.1f} % of the {self.bus.bitrate_bit_per_s} bit/s bus at "
@@ -359,11 +364,13 @@ class HilConfig:
                 f"'hilbridge busload --config FILE' says what would fit", path=self.source_path, key="bus.pdo")
 
 
-def load_config(path: str | Path | None = None, **overrides: object) -> HilConfig:
+def load_config(path: str | Path | None = None, *, check_bus_load: bool = True, **overrides: object) -> HilConfig:
     """Load and validate a config file (default: the bundled ``configs/lwr2.yaml``).
 
     A bare file name that is not in the current folder (``lwr7.yaml``) names a bundled config.
     ``overrides`` replace top-level sections after loading (used by tests and the CLI).
+    ``check_bus_load=False`` skips the bus-load check of the PDO layout (``hilbridge busload``
+    reports on a layout that does not fit instead of refusing to load it).
     Raises ConfigError naming the file and the key.
     """
     p = Path(path) if path is not None else DEFAULT_CONFIG
@@ -376,6 +383,8 @@ def load_config(path: str | Path | None = None, **overrides: object) -> HilConfi
         import dataclasses
 
         cfg = dataclasses.replace(cfg, **overrides)
+    if check_bus_load:
+        cfg.check_bus_load()
     return cfg
 
 

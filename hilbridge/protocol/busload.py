@@ -170,7 +170,7 @@ class Suggestions:
         fd_data_bitrate: data-phase bit rate assumed for ``fd_load``.
         buses_needed: number of classic buses with the joints split evenly (SYNC on each).
         lean_load: load if every node mapped only the signals the controller needs, densely packed
-            (None when not computed: no layout given).
+            (None: no layout given, or the layout is lean already).
     """
 
     max_rate_hz: float
@@ -201,6 +201,8 @@ def suggest(
                 buses = k
                 break
     lean = budget_for_layout(lean_layout(node_pdos), rate_hz, bitrate).load if node_pdos else None
+    if lean is not None and lean >= b.load - 1e-12:
+        lean = None  # the layout maps nothing the controller could do without
     return Suggestions(max_rate, fd_load(layout, rate_hz, bitrate, fd_data_bitrate), fd_data_bitrate, buses, lean)
 
 
