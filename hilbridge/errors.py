@@ -10,6 +10,18 @@ from __future__ import annotations
 class HilbridgeError(Exception):
     """Root of every error hilbridge raises on purpose."""
 
+    def __reduce__(self):
+        # rebuilt without calling __init__, whose arguments differ from ``args`` in the children
+        # (node, object, code, ...): an error raised in a worker process must reach the parent as it is
+        return _rebuild, (type(self), self.args, self.__dict__)
+
+
+def _rebuild(cls: type[HilbridgeError], args: tuple, state: dict) -> HilbridgeError:
+    err = cls.__new__(cls, *args)
+    Exception.__init__(err, *args)
+    err.__dict__.update(state)
+    return err
+
 
 class ConfigError(HilbridgeError, ValueError):
     """A configuration file is missing a key, has an unknown key, or a bad value.
@@ -66,6 +78,11 @@ class BusError(HilbridgeError, OSError):
 class BusOpenError(BusError):
     """A bus could not be opened (unknown interface, missing driver or device, bad options);
     the message names the interface, the channel and the cause."""
+
+
+class MasterStateError(HilbridgeError, RuntimeError):
+    """A master operation in a state that does not allow it (network closed, poll while the
+    notifier thread receives): a mistake of the calling code, not of the bus or the drives."""
 
 
 class UnknownObjectError(HilbridgeError, LookupError):

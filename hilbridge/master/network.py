@@ -33,7 +33,7 @@ from dataclasses import dataclass
 
 import can
 
-from hilbridge.errors import BusError, HilbridgeError
+from hilbridge.errors import BusError, HilbridgeError, MasterStateError
 from hilbridge.protocol.frames import Frame, from_message, to_message
 
 from .recording import FrameRecorder
@@ -105,7 +105,7 @@ class Network:
     def start(self) -> "Network":
         """Start the notifier thread; returns self so that ``with Network(bus).start():`` works."""
         if self._closed:
-            raise HilbridgeError("network already closed")
+            raise MasterStateError("network already closed")
         if self._notifier is None and not self._paused:
             self._notifier = can.Notifier(self.bus, [self._listener], timeout=self._poll_s)
         return self
@@ -145,7 +145,7 @@ class Network:
             BusError: ``bus.recv`` failed (now, or on the notifier thread before it was paused).
         """
         if not self._paused or self._closed:
-            raise HilbridgeError("poll() needs a paused, open network (the notifier thread receives otherwise)")
+            raise MasterStateError("poll() needs a paused, open network (the notifier thread receives otherwise)")
         if self._bus_error is not None:
             self.raise_if_bus_error()
         try:
@@ -278,7 +278,7 @@ class Network:
             BusError: the bus refused the frame (python-can's ``CanError`` is the cause).
         """
         if self._closed:
-            raise HilbridgeError(f"network closed, cannot send {frame}")
+            raise MasterStateError(f"network closed, cannot send {frame}")
         msg = to_message(frame, timestamp=time.time())
         msg.is_rx = False
         with self._lock:
@@ -299,7 +299,7 @@ class Network:
         The task is stopped by :meth:`stop_periodic` or :meth:`close`.
         """
         if self._closed:
-            raise HilbridgeError(f"network closed, cannot start periodic {frame}")
+            raise MasterStateError(f"network closed, cannot start periodic {frame}")
         msg = to_message(frame)
         msg.is_rx = False
         task = self.bus.send_periodic(msg, period_s, store_task=False, modifier_callback=self._record_periodic)

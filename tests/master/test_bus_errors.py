@@ -6,12 +6,14 @@ python-can's ``CanOperationError``, as socketcan does when the interface goes do
 
 from __future__ import annotations
 
+import pickle
 import threading
 import time
 
 import can
 import pytest
 
+from hilbridge import errors
 from hilbridge.errors import BusError, HilbridgeError
 from hilbridge.master import Master, MasterConfig, make_layout
 from hilbridge.master.bringup import BringUpConfig
@@ -162,3 +164,20 @@ def test_a_bus_that_stays_broken_does_not_spin_the_notifier():
     # one receive per poll_s after an error (about 6 here); a spinning thread makes thousands
     assert calls < 60, calls
     assert net.counters.bus_errors >= 1
+
+
+@pytest.mark.parametrize("err", [
+    BusError("bus error on can0: receive failed"),
+    errors.BusOpenError("cannot open the pcan bus on channel 'PCAN_USBBUS1': ..."),
+    errors.SdoTimeoutError(1, 0x1000, 0, 0x05040000, "no answer"),
+    errors.NodeFaultError(2, 0x2310, "node 2: EMCY 0x2310"),
+    errors.UnknownObjectError(1, 0x1234, 5),
+    errors.NonFiniteSignalError("tau_m", float("nan"), cycle=7),
+    errors.ConfigError("bad", path="x.yaml", key="bus.channel"),
+])
+def test_errors_cross_from_a_worker_process_as_they_are(err):
+    """The demo runs laws in worker processes: an error there is pickled to the parent, and one
+    whose __init__ takes node, object and code must not turn into a TypeError on the way."""
+    err.hilbridge_partial = "kept"  # what paper.py attaches to a failed run
+    back = pickle.loads(pickle.dumps(err))
+    assert type(back) is type(err) and str(back) == str(err) and back.__dict__ == err.__dict__
