@@ -10,6 +10,12 @@ Measures in one run, on this machine (ratios of one run are what counts: machine
 Each variant runs the same law on the same trajectory for ``--cycles`` cycles (after a short
 warm-up) and reports cycles/s, wall µs per cycle, CPU µs per cycle (``time.process_time``, all
 threads of this process) and the ratio to ``direct``.
+
+It also times the PDO codec of one cycle (2 joints: 4 TPDOs, 1 shared RPDO) on both sides: the
+master's decode of the TPDOs and encode of the RPDO (SI values, ``master/layout.py``) and the
+drive's pack of its TPDOs and unpack of the RPDO (raw values, ``pdo_rules``), each against a
+per-field loop over the mapping in the same run (the way the codec worked before it was
+generated code), best of 7 repeats.
 """
 
 from __future__ import annotations
@@ -21,6 +27,7 @@ import json
 import sys
 import tempfile
 import time
+import timeit
 from pathlib import Path
 
 import can
@@ -32,6 +39,8 @@ from hilbridge.config import load_config
 from hilbridge.control import Desired, initial_state, make_params, step
 from hilbridge.experiment.runner import DirectLink
 from hilbridge.master import Master
+from hilbridge.master.layout import decode_tpdos, encode_rpdos, make_layout
+from hilbridge.protocol import pdo
 from hilbridge.model.robot import build_robot
 from hilbridge.trajectory import make_trajectory
 
@@ -110,6 +119,82 @@ def measure(cycles: int = 3000, *, law: str = "adaptive", warmup: int = 200,
     return out
 
 
+def _loop_unpack(mapping: pdo.PdoMapping, data: bytes) -> tuple[int, ...]:
+    # the reference: one Python iteration per mapping entry (what the generated code replaces)
+    acc, shift, out = int.from_bytes(data, "little"), 0, []
+    for e in mapping.entries:
+        if not e.is_dummy:
+            v = (acc >> shift) & ((1 << e.bit_length) - 1)
+            if e.signed and v >> (e.bit_length - 1):
+                v -= 1 << e.bit_length
+            out.append(v)
+        shift += e.bit_length
+    return tuple(out)
+
+
+def _loop_pack(mapping: pdo.PdoMapping, values) -> bytes:
+    acc, shift, it = 0, 0, iter(values)
+    for e in mapping.entries:
+        if not e.is_dummy:
+            v = int(next(it))
+            lo, hi = (-(1 << (e.bit_length - 1)), (1 << (e.bit_length - 1)) - 1) if e.signed else (0, (1 << e.bit_length) - 1)
+            if not lo <= v <= hi:
+                raise ValueError(v)
+            acc |= (v & ((1 << e.bit_length) - 1)) << shift
+        shift += e.bit_length
+    return acc.to_bytes(mapping.byte_length, "little")
+
+
+def measure_codec(number: int = 5000) -> dict:
+    """µs per cycle of the PDO codec, generated and per-field loop (see the module docstring)."""
+    layout = make_layout((1, 2))
+    frames = {p.cob_id: bytes(range(p.codec.codec.byte_length)) for p in layout.tpdos}
+    tpdo_maps = [m for _, m in layout.tpdo_cobs.values()]
+    rpdo = layout.rpdos[0]
+    drive_tx = [pdo.compile_codec(m) for m in tpdo_maps]
+    raws = [c.unpack(frames[cob]) for c, cob in zip(drive_tx, layout.tpdo_cobs)]
+    rx_map = pdo.RPDO_PAIR_FIRST
+    rx_data = encode_rpdos(layout, [1.0, 2.0], [15, 15]).frames[rpdo.cob_id]
+
+    def best(fn) -> float:
+        return min(timeit.repeat(fn, number=number, repeat=7)) / number * 1e6
+
+    def loop_master_decode() -> None:
+        for m, cob in zip(tpdo_maps, layout.tpdo_cobs):
+            _loop_unpack(m, frames[cob])
+
+    def loop_drive() -> None:
+        for m, r in zip(tpdo_maps, raws):
+            _loop_pack(m, r)
+        _loop_unpack(rx_map, rx_data)
+
+    def gen_drive() -> None:
+        for c, r in zip(drive_tx, raws):
+            c.pack(r)
+        pdo.compile_codec(rx_map).unpack(rx_data)
+
+    return {
+        "master_decode_us": best(lambda: decode_tpdos(layout, frames)),
+        "master_encode_us": best(lambda: encode_rpdos(layout, [1.0, 2.0], [15, 15])),
+        "master_decode_payloads_us": best(lambda: [p.codec.decode(frames[p.cob_id]) for p in layout.tpdos]),
+        "master_decode_payloads_loop_us": best(loop_master_decode),
+        "drive_pack_unpack_us": best(gen_drive),
+        "drive_pack_unpack_loop_us": best(loop_drive),
+    }
+
+
+def format_codec(c: dict) -> str:
+    return "\n".join([
+        "PDO codec per cycle (2 joints), best of 7, generated vs per-field loop in this run:",
+        f"  master decode of the TPDO payloads  {c['master_decode_payloads_us']:7.2f} us  (loop "
+        f"{c['master_decode_payloads_loop_us']:.2f} us, x{c['master_decode_payloads_loop_us'] / c['master_decode_payloads_us']:.1f})",
+        f"  drive pack TPDOs + unpack RPDO      {c['drive_pack_unpack_us']:7.2f} us  (loop "
+        f"{c['drive_pack_unpack_loop_us']:.2f} us, x{c['drive_pack_unpack_loop_us'] / c['drive_pack_unpack_us']:.1f})",
+        f"  master decode_tpdos (to arrays)     {c['master_decode_us']:7.2f} us",
+        f"  master encode_rpdos (SI, saturated) {c['master_encode_us']:7.2f} us",
+    ])
+
+
 def format_table(out: dict) -> str:
     lines = [f"hilbridge bench: {out['cycles']} cycles, law {out['law']}, {out['n_joints']} joints, "
              f"period {out['period_s'] * 1e3:g} ms (python {out['python']}, python-can {out['can']})",
@@ -135,6 +220,8 @@ def main(argv: list[str] | None = None) -> int:
     variants = tuple(v for v in VARIANTS if v in args.only) if args.only else VARIANTS
     out = measure(args.cycles, law=args.law, warmup=args.warmup, variants=variants)
     print(format_table(out))
+    out["codec"] = measure_codec()
+    print(format_codec(out["codec"]))
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=2) + "\n")
     return 0

@@ -76,6 +76,8 @@ class CycleLayout:
     rpdos: tuple[RpdoPlan, ...]
     measured: tuple[str, ...]
     resolutions: tuple[Mapping[str, float | None], ...]
+    float_rows: tuple[int, ...] = ()  # rows of MEASURED carried, physical (one float array each)
+    int_rows: tuple[int, ...] = ()  # rows of MEASURED carried, integer words
 
     @property
     def n_joints(self) -> int:
@@ -164,8 +166,10 @@ def make_layout(node_ids: Sequence[int], nodes: Mapping[int, NodePdos] | None = 
         codec = pdo.compile_si_codec(merged, tuple(names), tuple(resolutions))
         rplans.append(RpdoPlan(cob, codec, tuple(fields)))
     measured = tuple(s.name for s in MEASURED if s.name in carried)
+    rows = [k for k, s in enumerate(MEASURED) if s.name in carried]
     return CycleLayout(ids, nodes, tpdo, {c: tuple(v) for c, v in rpdo.items()}, tuple(tplans), tuple(rplans),
-                       measured, tuple(res))
+                       measured, tuple(res), tuple(k for k in rows if not MEASURED[k].integer),
+                       tuple(k for k in rows if MEASURED[k].integer))
 
 
 @dataclass(frozen=True, slots=True)
@@ -194,13 +198,12 @@ def decode_tpdos(layout: CycleLayout, frames: Mapping[int, bytes]) -> DecodedCyc
         for row, v in zip(plan.rows, plan.codec.decode(data)):
             values[row][j] = v
     out = {}
-    for name in layout.measured:
-        k = _ROW_BY_NAME[name]
-        out[name] = np.array(values[k], dtype=np.int64 if MEASURED[k].integer else float)
+    floats = np.array([values[k] for k in layout.float_rows], dtype=float)  # one array: rows are views
+    for i, k in enumerate(layout.float_rows):
+        out[MEASURED[k].name] = floats[i]
+    for k in layout.int_rows:
+        out[MEASURED[k].name] = np.array(values[k], dtype=np.int64)
     return DecodedCycle(DriveMeasurements(**out), np.array(fresh, dtype=bool))
-
-
-_ROW_BY_NAME = {s.name: k for k, s in enumerate(MEASURED)}
 
 
 @dataclass(frozen=True, slots=True)
