@@ -124,7 +124,7 @@ def discover(nmt: NmtMaster, sdos: Mapping[int, SdoClient], timeout_s: float, re
         if n not in report.booted:
             report.answered.add(n)
     if missing:
-        text = "; ".join(f"node {n}: {exc}" for n, exc in missing)
+        text = "; ".join(str(exc) for _, exc in missing)  # each names its node
         raise BringUpError(f"nodes {[n for n, _ in missing]} not found (no boot-up, no SDO answer): {text}") from missing[0][1]
 
 

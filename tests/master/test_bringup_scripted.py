@@ -179,9 +179,11 @@ def test_missing_node_fails_bringup_naming_it():
     bus = ScriptedBus(script, ignore_tx=frozenset({0x77F}))
     cfg = MasterConfig(BringUpConfig((2,), VENDOR, PRODUCT, bootup_timeout_s=0.05), sdo_timeout_s=0.05)
     with bus:
-        with pytest.raises(BringUpError, match=r"nodes \[2\] not found"):
+        with pytest.raises(BringUpError, match=r"nodes \[2\] not found") as info:
             with Master(bus, cfg) as m:
                 m.bring_up()
+        assert ": node 2: SDO abort 0x05040000 on 0x1000:00" in str(info.value)
+        assert "node 2: node 2" not in str(info.value)
         assert "BringUpError" in m.shutdown_report.reason
         bus.assert_done()
 
