@@ -18,6 +18,7 @@ from __future__ import annotations
 import functools
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 from hilbridge.errors import NonFiniteSignalError, ProtocolError
 from hilbridge.protocol import signal_table
@@ -167,9 +168,10 @@ def _range_error(mapping: PdoMapping, position: int, value: object) -> ProtocolE
     return ProtocolError(f"value {value} does not fit 0x{e.index:04X}:{e.sub:02X} ({e.bit_length} bits)")
 
 
-def _compile(source: str, name: str, namespace: dict) -> Callable:
-    exec(compile(source, f"<pdo codec {name}>", "exec"), namespace)  # noqa: S102 - our own generated code
-    return namespace[name]
+def _compile(source: str, namespace: dict[str, Any]) -> dict[str, Any]:
+    """Run the generated ``source`` in ``namespace`` and return it (its functions are in it)."""
+    exec(compile(source, "<pdo codec>", "exec"), namespace)  # noqa: S102 - our own generated code
+    return namespace
 
 
 @functools.lru_cache(maxsize=4096)
@@ -196,9 +198,8 @@ def compile_codec(mapping: PdoMapping) -> PdoCodec:
         terms.append(f"({masked} << {shift})" if shift else masked)
     lines.append(f"    return ({' | '.join(terms) or '0'}).to_bytes({length}, 'little')")
     source = "\n".join(lines) + "\n"
-    ns = {"ProtocolError": ProtocolError, "range_error": _range_error, "mapping": mapping}
-    unpack = _compile(source, "unpack", ns)
-    return PdoCodec(mapping, tuple(e.key for e, _ in fields), length, ns["pack"], unpack, source)
+    ns = _compile(source, {"ProtocolError": ProtocolError, "range_error": _range_error, "mapping": mapping})
+    return PdoCodec(mapping, tuple(e.key for e, _ in fields), length, ns["pack"], ns["unpack"], source)
 
 
 def pack(mapping: PdoMapping, values: Sequence[int]) -> bytes:
@@ -273,10 +274,9 @@ def compile_si_codec(mapping: PdoMapping, names: tuple[str, ...], resolutions: t
         terms.append(f"({masked} << {shift})" if shift else masked)
     lines.append(f"    return ({' | '.join(terms) or '0'}).to_bytes({length}, 'little'), sat")
     source = "\n".join(lines) + "\n"
-    ns = {"ProtocolError": ProtocolError, "NonFiniteSignalError": NonFiniteSignalError,
-          "range_error": _range_error, "mapping": mapping}
-    decode = _compile(source, "decode", ns)
-    return SiCodec(compile_codec(mapping), names, resolutions, decode, ns["encode"], source)
+    ns = _compile(source, {"ProtocolError": ProtocolError, "NonFiniteSignalError": NonFiniteSignalError,
+                           "range_error": _range_error, "mapping": mapping})
+    return SiCodec(compile_codec(mapping), names, resolutions, ns["decode"], ns["encode"], source)
 
 
 def merge(mappings: Sequence[PdoMapping]) -> tuple[PdoMapping, tuple[tuple[int, int], ...]]:
