@@ -35,10 +35,9 @@ def running_notifiers(buses: Iterable[can.BusABC]) -> list[can.Notifier]:
 
 def new_threads(before: set[threading.Thread], grace_s: float = 2.0) -> list[threading.Thread]:
     """Threads started since ``before`` still alive after ``grace_s`` (a stopping thread may need
-    a moment to end: the wait ends as soon as none is left)."""
+    a moment to end: each is joined, and the wait ends as soon as none is left)."""
     deadline = time.monotonic() + grace_s
-    while True:
-        extra = [t for t in threading.enumerate() if t not in before and t.is_alive()]
-        if not extra or time.monotonic() > deadline:
-            return extra
-        time.sleep(0.01)
+    extra = [t for t in threading.enumerate() if t not in before and t.is_alive()]
+    for t in extra:
+        t.join(timeout=max(0.0, deadline - time.monotonic()))
+    return [t for t in extra if t.is_alive()]

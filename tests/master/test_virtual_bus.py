@@ -82,10 +82,11 @@ def rig(buses):
 
 
 def config(mode=ClockMode.LOCKSTEP, nodes=NODES, **kw):
-    # SDO answers come at once from the drives; the long timeout is for a loaded machine
+    # the drives answer at once; the long timeouts are for a loaded machine (only the test with a
+    # silent node waits the boot-up timeout out)
     kw.setdefault("sdo_timeout_s", 2.0)
     vendor, product = identity()
-    return MasterConfig(BringUpConfig(tuple(nodes), vendor, product, bootup_timeout_s=0.3), mode=mode, **kw)
+    return MasterConfig(BringUpConfig(tuple(nodes), vendor, product, bootup_timeout_s=2.0), mode=mode, **kw)
 
 
 def control(meas) -> DriveCommands:
