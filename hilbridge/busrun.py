@@ -28,7 +28,7 @@ from firmware_sim.drive import DriveHost
 from firmware_sim.physics import build_plant
 from hilbridge.busopen import BusSettings, open_bus, settings_from_config
 from hilbridge.config import UNTIMED_INTERFACES, HilConfig
-from hilbridge.errors import BusError, BusLoadError
+from hilbridge.errors import BusError, BusLoadError, ProtocolError
 from hilbridge.master import BringUpConfig, ClockMode, Master, MasterConfig
 from hilbridge.protocol import busload
 from hilbridge.protocol.constants import NmtCommand
@@ -42,7 +42,10 @@ _channel_counter = itertools.count()
 def drive_identity() -> tuple[int, int]:
     """(vendor id, product code) of the hilbridge joint drive, from its EDS."""
     d = load_dictionary(1).defaults()
-    return int(d[(0x1018, 1)]), int(d[(0x1018, 2)])
+    vendor, product = d[(0x1018, 1)], d[(0x1018, 2)]
+    if not isinstance(vendor, int) or not isinstance(product, int):
+        raise ProtocolError("the drive's EDS has no integer identity 0x1018:01 / 0x1018:02")
+    return vendor, product
 
 
 def master_config(cfg: HilConfig) -> MasterConfig:
@@ -99,7 +102,7 @@ def bus_link_factory(cfg: HilConfig, *, out_dir: Path, embedded: bool, settings:
                                                     embedded=embedded)
 
 
-def bus_summary(cfg: HilConfig, *, interface: str, channel: str | None, embedded: bool) -> dict:
+def bus_summary(cfg: HilConfig, *, interface: str, channel: str | int | None, embedded: bool) -> dict:
     """The ``bus`` entry of summary.json; warns on stderr when the layout would not fit a real bus."""
     _warn_if_over_budget(cfg, interface)
     return {"bus": {"interface": interface, "channel": channel or cfg.bus.channel, "clock": cfg.bus.clock,

@@ -5,7 +5,9 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import sys
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from hilbridge.busopen import OneLineErrorParser, add_bus_arguments, settings_from_config, settings_from_namespace
 from hilbridge.errors import HilbridgeError
@@ -65,7 +67,9 @@ def cmd_demo(args) -> int:
     from hilbridge.experiment.paper import direct_link_factory
 
     cfg = _load(args, periods=args.periods)
-    maker, kwargs, transport, extra = direct_link_factory, {}, "direct", {}
+    maker: Callable[..., Any] = direct_link_factory  # called as maker(cfg, robot, **kwargs)
+    kwargs: dict[str, Any] = {}
+    transport, extra = "direct", {}
     if args.transport != "direct":
         from hilbridge.busrun import bus_summary, make_bus_factory
 

@@ -174,8 +174,9 @@ class Master:
             if self.network.running:
                 self._make_safe(rep)
         finally:
-            for part in (self.cycle, self.emcy, *self.sdos.values(), self.nmt):
-                part.close()
+            closers = [self.cycle.close, self.emcy.close, *(s.close for s in self.sdos.values()), self.nmt.close]
+            for close in closers:
+                close()
             self.network.close()
         text = str(rep)
         log.warning("master shutdown: %s", text) if rep.problems else log.info("master shutdown: %s", text)
