@@ -16,8 +16,9 @@ Clocks:
   lets every node apply its RPDO data and send its TPDOs, then calls
   ``plant.advance(tau, period_s)`` with the torques for period k..k+1. A slow master slows the
   plant down instead of falling behind it.
-* ``realtime``: a thread advances the plant every ``period_s`` of wall-clock time with the
-  latest torques; SYNC only samples, exchanges PDOs and updates the torques.
+* ``realtime``: a thread advances the plant every ``period_s`` of ``time_fn`` time (the wall
+  clock by default; with ``tick_s=None``, ``tick()`` makes the steps due) with the latest
+  torques; SYNC only samples, exchanges PDOs and updates the torques.
 """
 
 from __future__ import annotations
