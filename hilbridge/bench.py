@@ -38,6 +38,7 @@ from hilbridge.busrun import BusLink, master_config
 from hilbridge.config import load_config
 from hilbridge.control import Desired, initial_state, make_params, step
 from hilbridge.experiment.runner import DirectLink
+from hilbridge.errors import ProtocolError
 from hilbridge.master import Master
 from hilbridge.master.layout import decode_tpdos, encode_rpdos, make_layout
 from hilbridge.protocol import pdo
@@ -139,7 +140,7 @@ def _loop_pack(mapping: pdo.PdoMapping, values) -> bytes:
             v = int(next(it))
             lo, hi = (-(1 << (e.bit_length - 1)), (1 << (e.bit_length - 1)) - 1) if e.signed else (0, (1 << e.bit_length) - 1)
             if not lo <= v <= hi:
-                raise ValueError(v)
+                raise ProtocolError(f"value {v} does not fit {e.bit_length} bits")
             acc |= (v & ((1 << e.bit_length) - 1)) << shift
         shift += e.bit_length
     return acc.to_bytes(mapping.byte_length, "little")

@@ -80,7 +80,12 @@ class BusOpenError(BusError):
     the message names the interface, the channel and the cause."""
 
 
-class MasterStateError(HilbridgeError, RuntimeError):
+class StateError(HilbridgeError, RuntimeError):
+    """An operation in a state that does not allow it (a host started twice, ...): a mistake of
+    the calling code, not of the bus or the drives."""
+
+
+class MasterStateError(StateError):
     """A master operation in a state that does not allow it (network closed, poll while the
     notifier thread receives): a mistake of the calling code, not of the bus or the drives."""
 

@@ -35,7 +35,7 @@ from typing import Literal, Protocol
 import can
 import numpy as np
 
-from hilbridge.errors import ConfigError, HilbridgeError, ProtocolError
+from hilbridge.errors import ConfigError, HilbridgeError, StateError, ProtocolError
 from hilbridge.protocol import pdo
 from hilbridge.protocol.constants import COB_SYNC, Cia402State, EmcyCode
 from hilbridge.protocol.frames import Frame, from_message, to_message
@@ -147,7 +147,7 @@ class DriveHost:
     def start(self) -> DriveHost:
         """Boot every node (boot-up messages), start receiving and the timer (and plant) thread."""
         if self._notifier is not None:
-            raise RuntimeError("DriveHost already started")
+            raise StateError("DriveHost already started")
         self._stop.clear()
         now = self.time_fn()
         with self._lock:

@@ -12,7 +12,7 @@ from collections.abc import Callable, Mapping
 from functools import lru_cache
 from pathlib import Path
 
-from hilbridge.errors import SdoAbortError
+from hilbridge.errors import SdoAbortError, UnknownObjectError
 from hilbridge.protocol.constants import SdoAbort, describe
 from hilbridge.protocol.od import DeviceDictionary, ObjectInfo, load_dictionary
 
@@ -46,7 +46,7 @@ class ObjectStore:
         }
         for key, value in (overrides or {}).items():
             if key not in self._defaults:
-                raise KeyError(f"override for missing object 0x{key[0]:04X}:{key[1]:02X}")
+                raise UnknownObjectError(node_id, key[0], key[1], "the EDS of this drive: an override names it")
             self._defaults[key] = value
         self._values: dict[tuple[int, int], Value] = dict(self._defaults)
         self.values = self._values
@@ -60,7 +60,7 @@ class ObjectStore:
 
     def set(self, index: int, sub: int, value: Value) -> None:
         if (index, sub) not in self._values:
-            raise KeyError(f"0x{index:04X}:{sub:02X}")
+            raise UnknownObjectError(self.node_id, index, sub, "the EDS of this drive")
         self._values[(index, sub)] = value
         if 0x1400 <= index < 0x1C00:
             self.pdo_version += 1

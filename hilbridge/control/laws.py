@@ -31,7 +31,7 @@ from typing import Literal
 import numpy as np
 
 from hilbridge.config import HilConfig
-from hilbridge.errors import NonFiniteSignalError
+from hilbridge.errors import ConfigError, NonFiniteSignalError
 from hilbridge.model.dynamics import Dynamics
 from hilbridge.model.robot import RobotModel
 from hilbridge.signals import DriveCommands, DriveMeasurements
@@ -97,7 +97,7 @@ class StepInfo:
 def make_params(cfg: HilConfig, robot: RobotModel, law: Law, *, dynamics: Dynamics | None = None) -> ControllerParams:
     """Controller constants from the config; the controller only sees the known model."""
     if law not in LAWS:
-        raise ValueError(f"unknown law {law!r}; choose from {list(LAWS)}")
+        raise ConfigError(f"unknown law {law!r}; choose from {list(LAWS)}", key="law")
     dyn = dynamics or Dynamics(robot.known)
     c = cfg.control
     alpha = 1.0 - math.exp(-2.0 * math.pi * c.velocity_filter_hz * c.period_s)

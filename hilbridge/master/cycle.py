@@ -33,7 +33,7 @@ from enum import IntEnum
 
 import numpy as np
 
-from hilbridge.errors import BusTimeoutError, NodeFaultError
+from hilbridge.errors import BusTimeoutError, ConfigError, NodeFaultError
 from hilbridge.protocol import codec
 from hilbridge.protocol.cia402 import Command, state_from_statusword
 from hilbridge.protocol.constants import Cia402State
@@ -118,7 +118,7 @@ class CyclicExchange:
         max_consecutive_misses: int = 3,
     ):
         if period_s <= 0:
-            raise ValueError(f"period_s must be positive, got {period_s}")
+            raise ConfigError(f"period_s must be positive, got {period_s}", key="period_s")
         self.network = network
         self.layout = layout
         self.period_s = period_s

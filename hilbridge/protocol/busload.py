@@ -20,6 +20,7 @@ import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
+from hilbridge.errors import BusLoadError, ProtocolError
 from hilbridge.protocol import pdo, signal_table
 from hilbridge.protocol.constants import COB_SYNC
 from hilbridge.protocol.pdo import NodePdos
@@ -32,7 +33,7 @@ _FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
 def classic_frame_bits(n_bytes: int) -> int:
     """Worst-case length in bits of a classic CAN 11-bit data frame with ``n_bytes`` (0..8)."""
     if not 0 <= n_bytes <= 8:
-        raise ValueError(f"classic CAN carries 0..8 bytes, got {n_bytes}")
+        raise ProtocolError(f"classic CAN carries 0..8 bytes, got {n_bytes}")
     return 47 + 8 * n_bytes + (34 + 8 * n_bytes - 1) // 4
 
 
@@ -41,7 +42,7 @@ def fd_length(n_bytes: int) -> int:
     for length in _FD_LENGTHS:
         if length >= n_bytes:
             return length
-    raise ValueError(f"CAN FD carries at most 64 bytes, got {n_bytes}")
+    raise ProtocolError(f"CAN FD carries at most 64 bytes, got {n_bytes}")
 
 
 def fd_frame_time_s(n_bytes: int, nominal_bitrate: float, data_bitrate: float) -> float:
@@ -90,7 +91,7 @@ class BusBudget:
 def budget(layout: Sequence[FrameSpec], rate_hz: float, bitrate: float) -> BusBudget:
     """Worst-case classic-CAN budget of ``layout`` at ``rate_hz`` cycles per second on ``bitrate`` bit/s."""
     if rate_hz <= 0 or bitrate <= 0:
-        raise ValueError("rate and bit rate must be positive")
+        raise BusLoadError(f"rate and bit rate must be positive, got {rate_hz} Hz and {bitrate} bit/s")
     rows = []
     for f in layout:
         bits = classic_frame_bits(f.data_bytes)
@@ -133,7 +134,7 @@ def layout_frames(node_pdos: Mapping[int, NodePdos], *, sync: bool = True) -> tu
 def default_frames(n_joints: int, first_node: int = 1) -> tuple[FrameSpec, ...]:
     """The frames of the default layout for joints ``first_node .. first_node + n - 1``."""
     if n_joints < 1:
-        raise ValueError(f"need at least one joint, got {n_joints}")
+        raise BusLoadError(f"need at least one joint, got {n_joints}")
     return layout_frames(pdo.default_layout(range(first_node, first_node + n_joints)))
 
 
