@@ -34,11 +34,13 @@ from typing import Literal, Protocol
 
 import can
 import numpy as np
+from can.interfaces.udp_multicast import UdpMulticastBus
 
 from hilbridge.errors import ConfigError, HilbridgeError, StateError, ProtocolError
 from hilbridge.protocol import pdo
 from hilbridge.protocol.constants import COB_SYNC, Cia402State, EmcyCode
 from hilbridge.protocol.frames import Frame, from_message, to_message
+from hilbridge.protocol.own_echo import OwnEcho
 from hilbridge.signals import DriveMeasurements
 
 from .fault_hooks import FaultHooks
@@ -142,6 +144,8 @@ class DriveHost:
         self._plant_t0_s: float | None = None
         self._plant_k = 0
         self.faults = FaultHooks(self.node_ids, self._source_of, wake=self._wake.set)
+        # udp_multicast hands every sender its own frames back: recognised and dropped uncounted
+        self.own_echo: OwnEcho | None = OwnEcho() if isinstance(bus, UdpMulticastBus) else None
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> DriveHost:
@@ -240,7 +244,10 @@ class DriveHost:
         self._send_now(frames)
 
     def _send_now(self, frames: list[Frame]) -> None:
+        echo = self.own_echo
         for f in frames:
+            if echo is not None:
+                echo.sent(f.cob_id, f.data)
             try:
                 self.bus.send(to_message(f))
                 self.counters.frames_out += 1
@@ -249,6 +256,11 @@ class DriveHost:
                 self._error(f"send {f} failed: {err}")
 
     def _on_message(self, msg: can.Message) -> None:
+        echo = self.own_echo
+        if echo is not None and not msg.is_extended_id:
+            with self._lock:  # the senders register their frames under it
+                if echo.take(msg.arbitration_id, bytes(msg.data)):
+                    return
         self.counters.frames_in += 1
         try:
             frame = from_message(msg)

@@ -32,9 +32,11 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import can
+from can.interfaces.udp_multicast import UdpMulticastBus
 
 from hilbridge.errors import BusError, HilbridgeError, MasterStateError
 from hilbridge.protocol.frames import Frame, from_message, to_message
+from hilbridge.protocol.own_echo import OwnEcho
 
 from .recording import FrameRecorder
 
@@ -96,6 +98,8 @@ class Network:
         self._paused = False  # notifier stopped on purpose: only poll() receives
         self.last_callback_error: BaseException | None = None
         self._listener = _Listener(self._on_message, self._on_bus_error, poll_s)
+        # udp_multicast hands every sender its own frames back: recognised and dropped unseen
+        self.own_echo: OwnEcho | None = OwnEcho() if isinstance(bus, UdpMulticastBus) else None
         # the first bus error not yet raised to a waiter; its own lock, never held while taking another
         self._error_lock = threading.Lock()
         self._bus_error: BusError | None = None
@@ -244,8 +248,13 @@ class Network:
         # No is_rx filter: python-can's socketcan reports is_rx=False for frames of other sockets on
         # some kernels (seen under User-Mode Linux 7.2). The master's bus must not receive its own
         # frames (python-can's default, receive_own_messages=False); they are recorded on send.
+        # udp_multicast receives them all the same: their copies are dropped here, not counted,
+        # not recorded (see hilbridge.protocol.own_echo).
         msg.is_rx = True  # so the recording marks it received (R), whatever the backend said
         with self._lock:
+            echo = self.own_echo
+            if echo is not None and not msg.is_extended_id and echo.take(msg.arbitration_id, bytes(msg.data)):
+                return
             if self.recorder is not None:
                 self.recorder.write(msg)
             self.counters.received += 1
@@ -284,6 +293,8 @@ class Network:
         with self._lock:
             if before_send is not None:
                 before_send()
+            if self.own_echo is not None:
+                self.own_echo.sent(frame.cob_id, frame.data)
             try:
                 self.bus.send(msg)
             except (can.CanError, OSError) as exc:
@@ -315,6 +326,8 @@ class Network:
         # python-can calls this right before each periodic send; stamp it like a send
         msg.timestamp = time.time()
         with self._lock:
+            if self.own_echo is not None:
+                self.own_echo.sent(msg.arbitration_id, bytes(msg.data))
             self.counters.sent += 1
             if self.recorder is not None:
                 self.recorder.write(msg)

@@ -1,0 +1,153 @@
+"""The master and the emulated drives on python-can's udp_multicast, where every sender also
+receives its own frames: the copies are dropped unseen (not counted, not recorded, not answered).
+
+- one process, two bus objects (two sockets of one group): bring-up and lockstep cycles;
+- the canopen package's SDO client against the emulated drives: every request answered once;
+- two processes: ``firmware-sim`` and the master.
+"""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import can
+import canopen
+import numpy as np
+import pytest
+
+from firmware_sim.drive import DriveHost
+from firmware_sim.physics import build_plant
+from hilbridge.busrun import master_config
+from hilbridge.config import load_config
+from hilbridge.master import Master
+from hilbridge.protocol.od import DEFAULT_EDS_PATH
+
+ROOT = Path(__file__).resolve().parents[2]
+BIN = Path(sys.executable).parent
+CYCLES = 200
+
+
+def _bus(group_port: tuple[str, int]) -> can.BusABC:
+    group, port = group_port
+    return can.Bus(interface="udp_multicast", channel=group, port=port)
+
+
+def _log_lines(path: Path) -> list[tuple[int, str]]:
+    """(COB-ID, 'R' or 'T') of every line of a candump log."""
+    out = []
+    for line in path.read_text().splitlines():
+        _, _, frame, direction = line.split()
+        out.append((int(frame.split("#")[0], 16), direction))
+    return out
+
+
+def _settle(host: DriveHost, timeout_s: float = 2.0) -> None:
+    """Wait until the copies of everything the host sent have come back (loopback is fast)."""
+    assert host.own_echo is not None
+    t0 = time.monotonic()
+    while len(host.own_echo) and time.monotonic() - t0 < timeout_s:
+        time.sleep(0.01)
+
+
+def test_master_and_drives_in_one_process_drop_their_own_frames(group_port, tmp_path):
+    cfg = load_config()
+    plant = build_plant(cfg)
+    drive_bus, master_bus = _bus(group_port), _bus(group_port)
+    log = tmp_path / "master.log"
+    try:
+        host = DriveHost(drive_bus, plant, cfg.node_ids, cfg.control.period_s, clock="lockstep")
+        with host:
+            with Master(master_bus, master_config(cfg), log_path=log) as master:
+                assert master.network.own_echo is not None, "udp_multicast loops back: the filter is on"
+                master.bring_up()
+                tau = np.zeros(len(cfg.node_ids))
+                for _ in range(CYCLES):
+                    s = master.sync_and_collect()
+                    assert s.complete
+                    master.send_commands(tau)
+                net = master.network
+            _settle(host)
+        assert host.counters.syncs >= CYCLES
+        assert host.counters.foreign == 0, list(host.counters.errors)
+        assert host.own_echo is not None and host.own_echo.dropped == host.counters.frames_out
+        assert host.own_echo.lost == 0
+        assert net.counters.foreign == 0
+        # the log: the master's own frames appear once, as sent (T), never as received (R)
+        lines = _log_lines(log)
+        assert sum(1 for _, d in lines if d == "R") == net.counters.received
+        sent_ids = {cob for cob, d in lines if d == "T"}
+        assert not [(hex(c), d) for c, d in lines if d == "R" and c in sent_ids]
+        assert sum(1 for c, d in lines if c == 0x80 and d == "T") >= CYCLES
+    finally:
+        drive_bus.shutdown()
+        master_bus.shutdown()
+
+
+def test_canopen_package_sdo_client_gets_one_answer_per_request(group_port):
+    cfg = load_config()
+    drive_bus = _bus(group_port)
+    spy = _bus(group_port)  # a third socket of the group: sees every frame once
+    network = canopen.Network()
+    try:
+        host = DriveHost(drive_bus, build_plant(cfg), cfg.node_ids, cfg.control.period_s)
+        with host:
+            group, port = group_port
+            network.connect(interface="udp_multicast", channel=group, port=port)
+            node = network.add_node(cfg.node_ids[0], str(DEFAULT_EDS_PATH))
+            while spy.recv(0.05) is not None:  # boot-ups and heartbeats so far
+                pass
+            requests = 10
+            for _ in range(requests):
+                assert node.sdo[0x1000].raw == 0x00020192  # device type: CiA 402 servo drive
+            answers = 0
+            while (m := spy.recv(0.2)) is not None:
+                answers += m.arbitration_id == 0x580 + cfg.node_ids[0]
+            assert answers == requests
+            network.disconnect()
+            _settle(host)
+        assert host.counters.foreign == 0
+    finally:
+        drive_bus.shutdown()
+        spy.shutdown()
+
+
+def test_firmware_sim_in_its_own_process_counts_no_frame_of_its_own(group_port, tmp_path):
+    group, port = group_port
+    ready, err = tmp_path / "sim.ready", tmp_path / "sim.stderr"
+    with open(err, "w") as err_file:
+        sim = subprocess.Popen([str(BIN / "firmware-sim"), "--interface", "udp_multicast", "--channel", group,
+                                "--bus-kwargs", f"port={port}", "--ready-file", str(ready), "--status-s", "0"],
+                               stdout=subprocess.DEVNULL, stderr=err_file, cwd=ROOT)
+    try:
+        t0 = time.monotonic()
+        while not ready.exists():
+            assert sim.poll() is None and time.monotonic() - t0 < 60, err.read_text()
+            time.sleep(0.05)
+        cfg = load_config()
+        bus = _bus(group_port)
+        try:
+            with Master(bus, master_config(cfg)) as master:
+                master.bring_up()
+                tau = np.zeros(len(cfg.node_ids))
+                for _ in range(CYCLES):
+                    assert master.sync_and_collect().complete
+                    master.send_commands(tau)
+                net = master.network
+            assert net.own_echo is not None and net.own_echo.dropped == net.counters.sent - len(net.own_echo)
+            assert net.counters.foreign == 0
+        finally:
+            bus.shutdown()
+    finally:
+        sim.send_signal(signal.SIGTERM)
+        try:
+            sim.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            sim.kill()
+    final = [line for line in err.read_text().splitlines() if "final" in line]
+    assert final and ", foreign 0," in final[-1], err.read_text()
+    syncs = int(final[-1].split("syncs ")[1].split(",")[0])
+    assert syncs >= CYCLES
