@@ -20,12 +20,21 @@ practice), and the link encoder gives the absolute position q used in s.
 
 ``step`` is pure: (params, state, measurements, desired) -> (command, new state, info). The only
 mutable object it touches is pinocchio's scratch Data inside ``params.dynamics``.
+
+How the step is kept cheap (issue 8; ``hilbridge.benchmarks.controller`` measures it): with
+``b = a_r - Lambda s`` the terms ``-A Lambda s + (M a_r + C v_r + g) + J a_r`` of (16, 25, 27) are
+``(M b + C v_r + g) + J b`` (linear in the acceleration), two RNEA calls and no mass matrix; the
+adaptive law's regressor is only its unknown columns Y_m2 (two regressor calls); constants that do
+not change between cycles (limits, (I + K_p)^-1 J, T K_a) are computed once in ``ControllerParams``;
+the inputs are checked for NaN/inf in one reduction over all of them (each signal is looked at, to
+name it, only when that fails). The results equal the straightforward form within rounding
+(tests/science/test_control_reference.py).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
@@ -60,6 +69,37 @@ class ControllerParams:
     velocity_limit_rad_per_s: np.ndarray
     velocity_alpha: float
     p_known: np.ndarray
+    derived: _Derived = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        # set here, not passed in: always consistent with the fields (also after dataclasses.replace)
+        object.__setattr__(self, "derived", _derive(self))
+
+
+@dataclass(frozen=True)
+class _Derived:
+    """Constants of ``step`` computed once from ``ControllerParams`` (same arithmetic as in the loop)."""
+
+    q_lo: np.ndarray
+    q_hi: np.ndarray
+    v_lo: np.ndarray
+    v_hi: np.ndarray
+    tau_lo: np.ndarray
+    tau_hi: np.ndarray
+    j_eff: np.ndarray  # J (baseline) or (I + K_p)^-1 J (the others), diagonal
+    period_ka: np.ndarray  # T K_a
+    columns: np.ndarray  # unknown_columns as an index array
+
+
+def _derive(p: ControllerParams) -> _Derived:
+    J = p.motor_inertia_kg_m2
+    return _Derived(
+        q_lo=p.position_limit_rad[:, 0].copy(), q_hi=p.position_limit_rad[:, 1].copy(),
+        v_lo=-p.velocity_limit_rad_per_s, v_hi=p.velocity_limit_rad_per_s,
+        tau_lo=-p.torque_limit_nm, tau_hi=p.torque_limit_nm,
+        j_eff=J if p.law == "baseline" else J / (1.0 + p.kp),
+        period_ka=p.period_s * p.ka,
+        columns=np.asarray(p.unknown_columns, dtype=np.intp))
 
 
 @dataclass(frozen=True)
@@ -127,24 +167,40 @@ def initial_state(params: ControllerParams, p_hat0: np.ndarray | None = None) ->
     return ControllerState(p_hat=p0, q_fine_prev=None, v_est=np.zeros(params.dynamics.n))
 
 
-def _check_finite(name: str, x: np.ndarray, cycle: int) -> None:
-    if not np.all(np.isfinite(x)):
-        i = int(np.flatnonzero(~np.isfinite(x))[0])
-        raise NonFiniteSignalError(f"{name}[{i}]", float(x[i]), cycle=cycle)
+_INPUT_NAMES = ("link_position_rad", "motor_position_rad", "joint_torque_nm", "joint_torque_rate_nm_per_s",
+                "desired.q", "desired.v", "desired.a")
+
+
+def _all_finite(x: np.ndarray) -> bool:
+    # one C-level reduction: a NaN or inf anywhere makes the sum NaN or inf. A sum that overflows
+    # from finite values is a false alarm, which _raise_non_finite below sorts out.
+    return math.isfinite(np.add.reduce(x))
+
+
+def _raise_non_finite(signals: tuple[tuple[str, np.ndarray], ...], cycle: int) -> None:
+    """Raise NonFiniteSignalError for the first non-finite entry of the first signal that has one."""
+    for name, x in signals:
+        bad = ~np.isfinite(np.asarray(x, dtype=float))
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise NonFiniteSignalError(f"{name}[{i}]", float(np.asarray(x)[i]), cycle=cycle)
 
 
 def step(params: ControllerParams, state: ControllerState, meas: DriveMeasurements,
          desired: Desired) -> tuple[DriveCommands, ControllerState, StepInfo]:
-    """One control cycle. Raises NonFiniteSignalError naming the signal on NaN/inf."""
+    """One control cycle of ``params.law``: (16) baseline, (21, 25) nonadaptive, (26-28) adaptive.
+
+    Raises NonFiniteSignalError naming the signal on NaN/inf (measurements, desired, motor torque).
+    """
     k = state.cycle
+    c = params.derived
     q = np.asarray(meas.link_position_rad, dtype=float)
     tau = np.asarray(meas.joint_torque_nm, dtype=float)
     tau_dot = np.asarray(meas.joint_torque_rate_nm_per_s, dtype=float)
     theta = np.asarray(meas.motor_position_rad, dtype=float)
-    for name, x in (("link_position_rad", q), ("motor_position_rad", theta), ("joint_torque_nm", tau),
-                    ("joint_torque_rate_nm_per_s", tau_dot), ("desired.q", desired.q),
-                    ("desired.v", desired.v), ("desired.a", desired.a)):
-        _check_finite(name, x, k)
+    inputs = (q, theta, tau, tau_dot, desired.q, desired.v, desired.a)
+    if not _all_finite(np.concatenate(inputs)):
+        _raise_non_finite(tuple(zip(_INPUT_NAMES, inputs)), k)
 
     # Velocity estimate (see module docstring).
     q_fine = theta - tau / params.stiffness_nm_per_rad
@@ -154,49 +210,42 @@ def step(params: ControllerParams, state: ControllerState, meas: DriveMeasuremen
         raw = (q_fine - state.q_fine_prev) / params.period_s
         v_est = state.v_est + params.velocity_alpha * (raw - state.v_est)
 
-    # Desired state kept inside the position and velocity limits (clamped and reported).
-    lo, hi = params.position_limit_rad[:, 0], params.position_limit_rad[:, 1]
-    vmax = params.velocity_limit_rad_per_s
-    qd = np.clip(desired.q, lo, hi)
-    vd = np.clip(desired.v, -vmax, vmax)
+    # Desired state kept inside the position and velocity limits (clamped and reported);
+    # maximum-then-minimum is what np.clip does, without its Python-level dispatch.
+    qd = np.minimum(np.maximum(desired.q, c.q_lo), c.q_hi)
+    vd = np.minimum(np.maximum(desired.v, c.v_lo), c.v_hi)
     desired_clamped = (qd != desired.q) | (vd != desired.v)
 
+    # (23, 24)
     lam = params.lambda_per_s
     e = q - qd
     v_r = vd - lam * e
     a_r = desired.a - lam * (v_est - vd)
     s = v_est - v_r
+    b = a_r - lam * s  # -A Lambda s + M a_r + J a_r = M b + J b
 
     dyn = params.dynamics
-    M = dyn.mass_matrix(q)
-    J = params.motor_inertia_kg_m2
     p_hat = state.p_hat
     adapting = False
-    if params.law == "baseline":
-        A = M + np.diag(J)
-        tau_rigid = -(A @ (lam * s)) + dyn.slotine_li_torque(q, v_est, v_r, a_r) + J * a_r
-        tau_d = tau_rigid
-        tau_m = tau_rigid - params.eps_kd_s * tau_dot
-    else:
-        j_slow = J / (1.0 + params.kp)  # (I + K_p)^-1 J, diagonal
-        A_known = M + np.diag(j_slow)
+    # tau_d = -K_s s + (M_known a_r + C v_r + g) + J_eff a_r [+ Y_m2 p_hat], K_s = (M_known + J_eff) Lambda
+    tau_d = dyn.slotine_li_torque(q, v_est, v_r, b)
+    tau_d += c.j_eff * b
+    if params.law == "baseline":  # (16): tau_d is tau_rigid
+        tau_m = tau_d - params.eps_kd_s * tau_dot
+    else:  # (21, 25), (26, 27)
+        y2 = None
         if params.law == "adaptive":
-            Y = dyn.slotine_li_regressor(q, v_est, v_r, a_r)
-            y2 = Y[:, params.unknown_columns]
-            model_torque = Y @ params.p_known + y2 @ p_hat
-        else:
-            y2 = None
-            model_torque = dyn.slotine_li_torque(q, v_est, v_r, a_r)
-        tau_d = -(A_known @ (lam * s)) + model_torque + j_slow * a_r
+            y2 = dyn.slotine_li_regressor(q, v_est, v_r, a_r, c.columns)
+            tau_d += y2 @ p_hat
         tau_m = tau_d - params.kp * (tau - tau_d) - params.eps_kd_s * tau_dot
-        if y2 is not None and float(s @ s) > params.dead_zone_c0:
-            p_hat = p_hat - params.period_s * params.ka * (y2.T @ s)
+        if y2 is not None and float(s @ s) > params.dead_zone_c0:  # (28) with its dead zone
+            p_hat = p_hat - c.period_ka * (y2.T @ s)
             adapting = True
 
-    _check_finite("motor_torque_nm", tau_m, k)
-    lim = params.torque_limit_nm
-    tau_cmd = np.clip(tau_m, -lim, lim)
-    new_state = replace(state, p_hat=p_hat, q_fine_prev=q_fine, v_est=v_est, cycle=k + 1)
+    if not _all_finite(tau_m):
+        _raise_non_finite((("motor_torque_nm", tau_m),), k)
+    tau_cmd = np.minimum(np.maximum(tau_m, c.tau_lo), c.tau_hi)
+    new_state = ControllerState(p_hat=p_hat, q_fine_prev=q_fine, v_est=v_est, cycle=k + 1)
     info = StepInfo(s=s, q_error=e, v_est=v_est, tau_d=tau_d, torque_clamped=tau_cmd != tau_m,
                     desired_clamped=desired_clamped, adapting=adapting)
     return DriveCommands(motor_torque_nm=tau_cmd), new_state, info

@@ -7,17 +7,29 @@ skew-symmetric), ``g(q)`` gravity. The regressor Y(q, v, a) of pinocchio gives
 about each joint frame origin).
 
 The Slotine-Li regressor Y_m(q, v, v_r, a_r) satisfies ``M a_r + C(q, v) v_r + g = Y_m pi``. With
-Christoffel symbols C(q, a) b is symmetric in a and b, hence
-``C(q, v) v_r = 1/4 [h(v + v_r) - h(v - v_r)]`` with ``h(w) = C(q, w) w``, which three calls of the
-joint-torque regressor give for any number of joints (gravity cancels in the difference).
+Christoffel symbols C(q, a) b is symmetric in a and b, hence, with ``h(w) = C(q, w) w`` and
+``w+- = (v +- v_r) / 2``, ``C(q, v) v_r = h(w+) - h(w-)`` for any number of joints. RNEA (and the
+joint-torque regressor) give ``rnea(q, w, a) = M a + h(w) + g``; h is quadratic
+(``h(w / sqrt 2) = h(w) / 2``) and the terms are linear in a, so two calls give the whole term:
+
+    M a_r + C(q, v) v_r + g = 2 rnea(q, w+ / sqrt 2, a_r / 2) - rnea(q, w-, 0)
+
+(gravity counted 2 - 1 = 1 times). Equal to the three-call form
+``rnea(q, 0, a_r) + 1/4 [h(v + v_r) - h(v - v_r)]`` within rounding; one pinocchio call fewer
+per cycle (tests/science/test_dynamics.py checks both against the Coriolis matrix).
 
 The data objects are scratch space for pinocchio; no method keeps state between calls.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pinocchio as pin
+
+# w+ / sqrt 2 = (v + v_r) / (2 sqrt 2)
+_PLUS_SCALE = 0.5 / math.sqrt(2.0)
 
 
 class Dynamics:
@@ -61,18 +73,24 @@ class Dynamics:
         """Y(q, v, a) with ``M a + C(q, v) v + g = Y pi``; shape (n, 10 n)."""
         return pin.computeJointTorqueRegressor(self.model, self.data, q, v, a).copy()
 
-    def slotine_li_regressor(self, q: np.ndarray, v: np.ndarray, v_r: np.ndarray, a_r: np.ndarray) -> np.ndarray:
-        """Y_m with ``M(q) a_r + C(q, v) v_r + g(q) = Y_m pi``; shape (n, 10 n)."""
-        y = self.regressor(q, self._zero, a_r)  # M a_r + g
-        y += 0.25 * self.regressor(q, v + v_r, self._zero)
-        y -= 0.25 * self.regressor(q, v - v_r, self._zero)
+    def slotine_li_regressor(self, q: np.ndarray, v: np.ndarray, v_r: np.ndarray, a_r: np.ndarray,
+                             columns: np.ndarray | None = None) -> np.ndarray:
+        """Y_m with ``M(q) a_r + C(q, v) v_r + g(q) = Y_m pi``; shape (n, 10 n), or (n, len(columns))
+        with only the given columns (two regressor calls, see the module docstring)."""
+        y1 = pin.computeJointTorqueRegressor(self.model, self.data, q, _PLUS_SCALE * (v + v_r), 0.5 * a_r)
+        if columns is None:
+            y = 2.0 * y1  # a new array: pinocchio's next call overwrites y1
+            y -= pin.computeJointTorqueRegressor(self.model, self.data, q, 0.5 * (v - v_r), self._zero)
+            return y
+        y = y1.take(columns, axis=1)
+        y *= 2.0
+        y -= pin.computeJointTorqueRegressor(self.model, self.data, q, 0.5 * (v - v_r), self._zero).take(columns, axis=1)
         return y
 
     def slotine_li_torque(self, q: np.ndarray, v: np.ndarray, v_r: np.ndarray, a_r: np.ndarray) -> np.ndarray:
-        """``M a_r + C(q, v) v_r + g`` for the model's own parameters (three RNEA calls)."""
-        t = self.rnea(q, self._zero, a_r)
-        t += 0.25 * (pin.nonLinearEffects(self.model, self.data, q, v + v_r)
-                     - pin.nonLinearEffects(self.model, self.data, q, v - v_r))
+        """``M a_r + C(q, v) v_r + g`` for the model's own parameters (two RNEA calls)."""
+        t = 2.0 * pin.rnea(self.model, self.data, q, _PLUS_SCALE * (v + v_r), 0.5 * a_r)
+        t -= pin.rnea(self.model, self.data, q, 0.5 * (v - v_r), self._zero)
         return t
 
     def unknown_columns(self, unknown_index: tuple[int, ...], joint: int | None = None) -> list[int]:
