@@ -5,13 +5,22 @@ Two clock modes:
 - ``LOCKSTEP``: the SYNC goes out as soon as the previous cycle's RPDOs are out; the emulator
   advances simulated time by one period per SYNC, so wall time does not matter.
 - ``REALTIME``: the SYNC goes out on the wall clock, tick k at ``t0 + k * period_s``
-  (``time.perf_counter`` and sleep to the tick); a SYNC later than half a period is counted, a
-  tick missed entirely is skipped and counted.
+  (``time.perf_counter``): the cycle sleeps (receiving, in polling mode) until ``spin_s`` before
+  the tick and spins on the clock to it (:func:`hilbridge.rt.wait_until`). A SYNC later than
+  half a period is counted late; a tick missed entirely (the cycle came a whole period after it)
+  is skipped and counted, and the next sample says how many were skipped (``ticks_skipped``).
 
 A TPDO that does not arrive before the deadline is never replaced by an older one: the sample
-has NaN for its signals and ``fresh[j] = False`` and the caller decides. :meth:`exchange`
-applies the default policy: stop with :class:`BusTimeoutError` after ``max_consecutive_misses``
-missed cycles of a joint in a row.
+has NaN for its signals and ``fresh[j] = False`` and the caller decides. The miss policy
+(:meth:`CyclicExchange.raise_if_missing`, applied by :meth:`CyclicExchange.exchange` and by the
+experiment's ``BusLink``): while a joint is stale the caller holds its last command (the
+drives hold the last RPDO too); the run stops with :class:`BusTimeoutError` (and the master's
+exit puts every drive in a safe state) once a joint has missed
+
+- lockstep: ``max_consecutive_misses`` cycles in a row (each waited ``deadline_s`` for);
+- realtime: ``max_consecutive_misses`` cycles in a row **and** ``max_stale_s`` of wall time
+  since its last fresh sample (at 1 kHz the time decides: 50 ms = 50 cycles, so a host hiccup
+  of a few ms holds the command for a few cycles instead of stopping the run).
 
 Receiving: with the network's notifier thread running, the TPDOs are collected by the thread and
 the cycle waits on an event (one thread hand-off per cycle). With the thread paused
@@ -19,30 +28,38 @@ the cycle waits on an event (one thread hand-off per cycle). With the thread pau
 phase) the cycle receives itself with :meth:`Network.poll`: before the SYNC it dispatches what is
 queued (late TPDOs, EMCY, heartbeats: with the window closed, so they count and are recorded
 before the SYNC as the thread would have), and after the SYNC it polls until all TPDOs are in or
-the deadline passes. The clock is read once after the SYNC and again only after a poll that
-returned without completing the set (each read is a syscall under User-Mode Linux).
+the deadline passes. The TPDOs take the network's fast route in polling mode (stored in a slot
+per TPDO, no ``Frame`` made); the decode is the layout's compiled decoder. The clock is read once
+after the SYNC and again only after a poll that returned without completing the set (each read
+is a syscall under User-Mode Linux).
+
+Timing (:meth:`CyclicExchange.start_timing`): per cycle the SYNC lateness, the TPDO arrival after
+the SYNC and the master's CPU time, into arrays allocated before the first SYNC.
 """
 
 from __future__ import annotations
 
+import math
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from enum import IntEnum
 
 import numpy as np
 
-from hilbridge.errors import BusTimeoutError, ConfigError, NodeFaultError
+from hilbridge.errors import BusTimeoutError, ConfigError, NodeFaultError, ProtocolError
 from hilbridge.protocol import codec
 from hilbridge.protocol.cia402 import Command, state_from_statusword
 from hilbridge.protocol.constants import Cia402State
 from hilbridge.protocol.frames import Frame
+from hilbridge.rt import DEFAULT_SPIN_S, wait_until
 from hilbridge.signals import DriveCommands, DriveMeasurements
 
 from .emcy import EmcyConsumer
-from .layout import CycleLayout, decode_tpdos, encode_rpdos
+from .layout import CycleLayout, DecodedCycle
 from .network import Network
+from .timing import CycleTiming
 
 
 class ClockMode(IntEnum):
@@ -62,6 +79,9 @@ class CycleSample:
         measurements: SI, link side; NaN where a TPDO was missing.
         fresh: bool per joint: all TPDOs of the joint arrived before the deadline.
         node_ids: joint order of the arrays.
+        complete: every joint is fresh.
+        ticks_skipped: realtime: ticks skipped right before this SYNC (the cycle before it came a
+            whole period late or more); 0 in lockstep.
     """
 
     cycle: int
@@ -69,10 +89,8 @@ class CycleSample:
     measurements: DriveMeasurements
     fresh: np.ndarray
     node_ids: tuple[int, ...]
-
-    @property
-    def complete(self) -> bool:
-        return bool(self.fresh.all())
+    complete: bool = True
+    ticks_skipped: int = 0
 
     @property
     def stale_nodes(self) -> tuple[int, ...]:
@@ -89,7 +107,12 @@ class CycleCounters:
     late_syncs: int = 0  # realtime: SYNC sent more than half a period after its tick
     skipped_ticks: int = 0  # realtime: ticks missed entirely
     saturated_commands: int = 0
+    stale_cycles: int = 0  # cycles with at least one joint stale
+    longest_stale_s: float = 0.0  # the longest a joint went without a fresh sample (SYNC to SYNC)
     consecutive_misses: dict[int, int] = field(default_factory=dict)
+
+
+_FAULT_STATES = (Cia402State.FAULT, Cia402State.FAULT_REACTION_ACTIVE)
 
 
 class CyclicExchange:
@@ -103,7 +126,10 @@ class CyclicExchange:
         emcy: consulted at every cycle; a fault EMCY raises :class:`NodeFaultError`.
         deadline_s: default wait for the TPDOs after the SYNC (s); lockstep default 1 s,
             realtime default half a period.
-        max_consecutive_misses: the default policy of :meth:`exchange`.
+        max_consecutive_misses: the miss policy (see the module docstring), in cycles.
+        max_stale_s: the miss policy in realtime, in time (s); 0: cycles only.
+        spin_s: realtime: spin on the clock this long before each tick (s).
+        clock: the clock of the ticks and stamps (s); ``time.perf_counter``.
     """
 
     def __init__(
@@ -116,51 +142,112 @@ class CyclicExchange:
         emcy: EmcyConsumer | None = None,
         deadline_s: float | None = None,
         max_consecutive_misses: int = 3,
+        max_stale_s: float = 0.0,
+        spin_s: float = DEFAULT_SPIN_S,
+        clock: Callable[[], float] = time.perf_counter,
     ):
         if period_s <= 0:
             raise ConfigError(f"period_s must be positive, got {period_s}", key="period_s")
+        if max_stale_s < 0:
+            raise ConfigError(f"max_stale_s must be >= 0, got {max_stale_s}", key="max_stale_s")
         self.network = network
-        self.layout = layout
         self.period_s = period_s
         self.mode = ClockMode(mode)
         self.emcy = emcy
         self.deadline_s = deadline_s if deadline_s is not None else (1.0 if self.mode == ClockMode.LOCKSTEP else 0.5 * period_s)
         self.max_consecutive_misses = max_consecutive_misses
-        self.counters = CycleCounters(consecutive_misses={n: 0 for n in layout.node_ids})
+        self.max_stale_s = max_stale_s
+        self.spin_s = spin_s
+        self._clock = clock
         self.last_sample: CycleSample | None = None
-        self._expected = frozenset(layout.tpdo_cobs)
-        self._got: dict[int, bytes] = {}
+        self.timing: CycleTiming | None = None
         self._open = False  # collection window between SYNC and deadline
         self._all_in = threading.Event()
         self._lock = threading.Lock()
         self._cycle = -1
         self._t0: float | None = None
         self._tick = 0
+        self._due = math.nan  # the tick of the SYNC being prepared (realtime)
+        self._skipped = 0  # ticks skipped before the SYNC being prepared
+        self._t_prev_sync: float | None = None
+        self._cpu_row = -1  # the timing row whose RPDO send is still to be added to its CPU time
         self._sync_frame: Frame = codec.encode_sync()
-        for cob in self._expected:
-            network.subscribe(cob, self._on_tpdo)
+        self._fault_word: dict[int, bool] = {}  # statusword -> reports Fault (a handful of values in a run)
+        self._cobs: tuple[int, ...] = ()
+        self.layout = layout  # subscribes (see the setter)
+        self.counters = CycleCounters(consecutive_misses={n: 0 for n in layout.node_ids})
+
+    # --- the layout (replaced once after bring-up: the drives' rated values scale some signals) ---
+    @property
+    def layout(self) -> CycleLayout:
+        return self._layout
+
+    @layout.setter
+    def layout(self, layout: CycleLayout) -> None:
+        if layout.decode_slots is None or layout.encode_values is None:
+            raise ProtocolError("layout without its compiled cycle codec (use make_layout)")
+        self._layout = layout
+        cobs = tuple(p.cob_id for p in layout.tpdos)
+        if cobs != self._cobs:
+            self.close()
+            self._cobs = cobs
+            for k, cob in enumerate(cobs):
+                self.network.subscribe(cob, self._on_tpdo)
+                self.network.route_fast(cob, self._on_tpdo_polled)
+        self._slot_of = {cob: k for k, cob in enumerate(cobs)}
+        self._slots: list[bytes | bytearray | None] = [None] * len(cobs)
+        self._no_slots = (None,) * len(cobs)
+        self._n_in = 0
+        self._n_expected = len(cobs)
+        self._decode: Callable[[Sequence[bytes | bytearray | None]], DecodedCycle] = layout.decode_slots
+        self._encode = layout.encode_values
+        self._rpdo_cobs = tuple(p.cob_id for p in layout.rpdos)
+        self._enable = [int(Command.ENABLE_OPERATION)] * layout.n_joints
+        self._misses = [0] * layout.n_joints  # consecutive, per joint (mirrored in counters.consecutive_misses)
+        self._fresh_until = [0.0] * layout.n_joints  # SYNC time of the last fresh sample, during a miss run
+        self._stale_s = [0.0] * layout.n_joints
 
     def close(self) -> None:
-        for cob in self._expected:
+        for cob in self._cobs:
             self.network.unsubscribe(cob, self._on_tpdo)
+            self.network.route_fast(cob, None)
+        self._cobs = ()
 
+    def start_timing(self, capacity: int) -> CycleTiming:
+        """Record the timing of the next ``capacity`` cycles into arrays allocated now."""
+        self.timing = CycleTiming(capacity)
+        return self.timing
+
+    # --- receiving --------------------------------------------------------------------------
     def _on_tpdo(self, frame: Frame, _stamp: float) -> None:
+        # notifier thread
         with self._lock:
-            if not self._open:
-                self.counters.late_tpdos += 1
-                return
-            self._got.setdefault(frame.cob_id, frame.data)  # first after the SYNC, as the replay does
-            if len(self._got) == len(self._expected):
+            self._store(frame.cob_id, frame.data)
+
+    def _on_tpdo_polled(self, cob_id: int, data: bytes | bytearray) -> None:
+        # polling mode: the network's fast route, on the cycle's own thread (no lock needed)
+        self._store(cob_id, data)
+
+    def _store(self, cob_id: int, data: bytes | bytearray) -> None:
+        if not self._open:
+            self.counters.late_tpdos += 1
+            return
+        k = self._slot_of[cob_id]
+        if self._slots[k] is None:  # the first after the SYNC, as the replay does
+            self._slots[k] = data
+            self._n_in += 1
+            if self._n_in == self._n_expected and not self.network.paused:
                 self._all_in.set()
 
     def _open_window(self) -> None:
         # runs under the network lock right before the SYNC leaves: no TPDO can slip in between
         with self._lock:
-            self._got = {}
+            self._slots[:] = self._no_slots
+            self._n_in = 0
             self._open = True
-            self._all_in.clear()
+            if not self.network.paused:
+                self._all_in.clear()
 
-    # --- the cycle ------------------------------------------------------------------------------
     #: polling mode: at most this many queued frames are dispatched before a SYNC (bounds a flood)
     MAX_DRAIN = 256
 
@@ -171,37 +258,43 @@ class CyclicExchange:
             if not poll(0.0):
                 return
 
-    def _wait_for_tick(self, polling: bool = False) -> None:
-        now = time.perf_counter()
+    # --- the tick (realtime) ----------------------------------------------------------------------
+    def _next_due(self, now: float) -> float:
+        """The tick of the next SYNC; skips (and counts) the ticks already a whole period past."""
         if self._t0 is None:
             self._t0, self._tick = now, 0
-            if polling:
-                self._drain()
-            return
+            return now
         self._tick += 1
         due = self._t0 + self._tick * self.period_s
         if now > due + self.period_s:
             # a whole tick was missed: skip it rather than send a burst of SYNCs
             skipped = int((now - due) // self.period_s)
             self.counters.skipped_ticks += skipped
+            self._skipped = skipped
             self._tick += skipped
             due = self._t0 + self._tick * self.period_s
-        if due > now:
-            if not polling:
-                time.sleep(due - now)
-                return
-            # receive while waiting for the tick: frames are handled as they come, window closed
-            left = due - now
-            while self.network.poll(left):
-                left = due - time.perf_counter()
-                if left <= 0:
-                    break
-            return
-        if now - due > 0.5 * self.period_s:
-            self.counters.late_syncs += 1
-        if polling:
-            self._drain()
+        return due
 
+    def _wait_for_tick(self) -> None:
+        # notifier thread running: sleep, then spin to the tick
+        self._due = due = self._next_due(self._clock())
+        wait_until(due, self.spin_s, clock=self._clock)
+
+    def _wait_for_tick_polling(self) -> None:
+        # receive while waiting for the tick (frames are handled as they come, window closed)
+        # until spin_s before it, spin to it, then dispatch what came in the spin
+        clock = self._clock
+        now = clock()
+        self._due = due = self._next_due(now)
+        wake = due - self.spin_s
+        poll = self.network.poll
+        while now < wake:
+            poll(wake - now)
+            now = clock()
+        while now < due:
+            now = clock()
+
+    # --- the cycle ----------------------------------------------------------------------------
     def sync_and_collect(self, deadline_s: float | None = None) -> CycleSample:
         """Send SYNC, wait up to ``deadline_s`` after it for every TPDO of this SYNC, decode.
 
@@ -210,73 +303,149 @@ class CyclicExchange:
         """
         network = self.network
         polling = network.paused
+        realtime = self.mode == ClockMode.REALTIME
+        timing = self.timing
         if polling:
-            if self.mode == ClockMode.REALTIME:
-                self._wait_for_tick(polling=True)
-            else:
-                self._drain()
-            if self.emcy is not None:
+            if realtime:
+                self._wait_for_tick_polling()
+            cpu0 = time.thread_time() if timing is not None else 0.0
+            self._drain()
+            if self.emcy is not None and self.emcy.pending:
                 self.emcy.raise_if_fault()
         else:
-            if self.emcy is not None:
+            if self.emcy is not None and self.emcy.pending:
                 self.emcy.raise_if_fault()
-            if self.mode == ClockMode.REALTIME:
+            if realtime:
                 self._wait_for_tick()
+            cpu0 = time.thread_time() if timing is not None else 0.0
         wait = self.deadline_s if deadline_s is None else deadline_s
         network.send(self._sync_frame, before_send=self._open_window)
-        t_sync = time.perf_counter()
+        clock = self._clock
+        t_sync = clock()
         self._cycle += 1
         if polling:
             self._collect_polling(t_sync + wait, wait)
         else:
-            self._all_in.wait(max(0.0, t_sync + wait - time.perf_counter()))
-        with self._lock:
+            self._all_in.wait(max(0.0, t_sync + wait - clock()))
+        if timing is not None:
+            t_done = clock()
+        if polling:
             self._open = False
-            frames = dict(self._got)
+        else:
+            with self._lock:
+                self._open = False
         network.raise_if_bus_error()  # a receive error on the notifier thread is the reason, not a missing TPDO
-        self.counters.cycles += 1
-        self.counters.missing_tpdos += len(self._expected) - len(frames)
-        decoded = decode_tpdos(self.layout, frames)
-        for n, ok in zip(self.layout.node_ids, decoded.fresh):
-            self.counters.consecutive_misses[n] = 0 if ok else self.counters.consecutive_misses[n] + 1
-        sample = CycleSample(self._cycle, t_sync, decoded.measurements, decoded.fresh, self.layout.node_ids)
+        counters = self.counters
+        counters.cycles += 1
+        n_in = self._n_in
+        decoded = self._decode(self._slots)  # the window is closed: the slots stay until the next SYNC
+        skipped, self._skipped = self._skipped, 0
+        sample = CycleSample(self._cycle, t_sync, decoded.measurements, decoded.fresh, self._layout.node_ids,
+                             decoded.complete, skipped)
+        if decoded.complete:
+            if self._any_misses:
+                self._reset_misses()
+        else:
+            counters.missing_tpdos += self._n_expected - n_in
+            self._count_misses(decoded, t_sync)
+        self._t_prev_sync = t_sync
         self.last_sample = sample
-        if self.emcy is not None:
+        if realtime:
+            late = t_sync - self._due
+            if late > 0.5 * self.period_s:
+                counters.late_syncs += 1
+        if timing is not None:
+            k = timing.n
+            if k < timing.capacity:
+                if realtime:
+                    timing.sync_late_s[k] = t_sync - self._due
+                if decoded.complete:
+                    timing.tpdo_after_sync_s[k] = t_done - t_sync
+                timing.cpu_s[k] = time.thread_time() - cpu0
+                timing.n = k + 1
+                self._cpu_row = k
+            else:
+                timing.dropped += 1
+        if self.emcy is not None and self.emcy.pending:
             self.emcy.raise_if_fault()
-        self._check_statuswords(sample)
+        self._check_statuswords(sample, decoded.statuswords)
         return sample
 
+    @property
+    def _any_misses(self) -> bool:
+        return any(self._misses)
+
+    def _reset_misses(self) -> None:
+        for j, n in enumerate(self._layout.node_ids):
+            self._misses[j] = 0
+            self._stale_s[j] = 0.0
+            self.counters.consecutive_misses[n] = 0
+
+    def _count_misses(self, decoded: DecodedCycle, t_sync: float) -> None:
+        counters = self.counters
+        counters.stale_cycles += 1
+        prev = self._t_prev_sync if self._t_prev_sync is not None else t_sync
+        for j, n in enumerate(self._layout.node_ids):
+            if decoded.fresh[j]:
+                self._misses[j] = 0
+                self._stale_s[j] = 0.0
+            else:
+                if self._misses[j] == 0:
+                    self._fresh_until[j] = prev  # the SYNC of its last fresh sample
+                self._misses[j] += 1
+                self._stale_s[j] = stale = t_sync - self._fresh_until[j]
+                if stale > counters.longest_stale_s:
+                    counters.longest_stale_s = stale
+            counters.consecutive_misses[n] = self._misses[j]
+
     def _collect_polling(self, t_end: float, left: float) -> None:
-        # receive on this thread until every TPDO of this SYNC is in or t_end (perf_counter) passes
+        # receive on this thread until every TPDO of this SYNC is in or t_end passes
         poll = self.network.poll
-        all_in = self._all_in
+        clock = self._clock
+        expected = self._n_expected
         while left > 0.0:
             poll(left)
-            if all_in.is_set():
+            if self._n_in == expected:
                 return
-            left = t_end - time.perf_counter()
+            left = t_end - clock()
 
-    def _check_statuswords(self, sample: CycleSample) -> None:
-        sw = sample.measurements.statusword
-        for n, ok, word in zip(sample.node_ids, sample.fresh, sw):
-            if ok and state_from_statusword(int(word)) in (Cia402State.FAULT, Cia402State.FAULT_REACTION_ACTIVE):
-                raise NodeFaultError(n, None, f"node {n}: statusword 0x{int(word):04X} reports Fault at cycle {sample.cycle}")
+    def _check_statuswords(self, sample: CycleSample, words: tuple[int, ...]) -> None:
+        memo = self._fault_word
+        for n, ok, word in zip(sample.node_ids, sample.fresh, words):
+            if not ok:
+                continue
+            fault = memo.get(word)
+            if fault is None:
+                fault = memo[word] = state_from_statusword(word) in _FAULT_STATES
+            if fault:
+                raise NodeFaultError(n, None, f"node {n}: statusword 0x{word:04X} reports Fault at cycle {sample.cycle}")
 
     def send_commands(self, tau_m_nm: Sequence[float] | np.ndarray, controlwords: Sequence[int] | None = None) -> None:
         """Send the RPDOs: motor torque per joint (N m, link side) and controlwords (default: enable operation)."""
-        n = self.layout.n_joints
-        cws = [int(Command.ENABLE_OPERATION)] * n if controlwords is None else [int(c) for c in controlwords]
-        encoded = encode_rpdos(self.layout, np.asarray(tau_m_nm, dtype=float).reshape(-1).tolist(), cws)
-        self.counters.saturated_commands += int(encoded.saturated.sum())
-        for cob, data in encoded.frames.items():
-            self.network.send(Frame(cob, data))
+        timing = self.timing
+        cpu0 = time.thread_time() if timing is not None else 0.0
+        n = self._layout.n_joints
+        cws = self._enable if controlwords is None else [int(c) for c in controlwords]
+        taus = tau_m_nm.tolist() if isinstance(tau_m_nm, np.ndarray) and tau_m_nm.ndim == 1 \
+            else np.asarray(tau_m_nm, dtype=float).reshape(-1).tolist()
+        if len(taus) != n or len(cws) != n:
+            raise ProtocolError(f"{n} joints, got {len(taus)} torques and {len(cws)} controlwords")
+        datas, saturated = self._encode(taus, cws)
+        if saturated:
+            self.counters.saturated_commands += saturated.bit_count()
+        send = self.network.send
+        for cob, data in zip(self._rpdo_cobs, datas):
+            send(Frame(cob, data))
         self.network.flush()  # the log is complete up to this cycle, whatever happens next
+        if timing is not None and self._cpu_row >= 0:
+            timing.cpu_s[self._cpu_row] += time.thread_time() - cpu0
+            self._cpu_row = -1
 
     def exchange(self, commands: DriveCommands | None) -> DriveMeasurements:
-        """Send ``commands`` (if any), then SYNC and collect, with the default miss policy.
+        """Send ``commands`` (if any), then SYNC and collect, with the miss policy.
 
         Raises:
-            BusTimeoutError: a joint missed its TPDOs ``max_consecutive_misses`` cycles in a row.
+            BusTimeoutError: see :meth:`raise_if_missing`.
         """
         if commands is not None:
             self.send_commands(commands.motor_torque_nm)
@@ -285,20 +454,30 @@ class CyclicExchange:
         return sample.measurements
 
     def raise_if_missing(self, sample: CycleSample) -> None:
-        """The default miss policy: raise once a joint missed its TPDOs ``max_consecutive_misses``
-        cycles in a row (a single miss is the caller's to handle: the sample is marked stale).
+        """The miss policy (see the module docstring): raise once a joint missed its TPDOs
+        ``max_consecutive_misses`` cycles in a row and, in realtime, for ``max_stale_s`` since its
+        last fresh sample. Before that a miss is the caller's to handle: the sample is stale.
 
         Raises:
-            BusTimeoutError: naming the nodes, the cycle and the deadline.
+            BusTimeoutError: naming the nodes, the cycle, the deadline and the time without a sample.
         """
-        worst = [n for n, k in self.counters.consecutive_misses.items() if k >= self.max_consecutive_misses]
+        if sample.complete:
+            return
+        realtime = self.mode == ClockMode.REALTIME
+        worst = [n for j, n in enumerate(self._layout.node_ids)
+                 if self._misses[j] >= self.max_consecutive_misses
+                 and (not realtime or self._stale_s[j] >= self.max_stale_s)]
         if worst:
-            hint = ("; in realtime mode this means the cycle takes longer than the period on this machine "
-                    "(see 'hilbridge bench'): use lockstep or a longer period"
-                    if self.mode == ClockMode.REALTIME else "")
+            stale_ms = max(self._stale_s[self._layout.node_ids.index(n)] for n in worst) * 1e3
+            rule = (f"{self.max_consecutive_misses} consecutive cycles and {stale_ms:.1f} ms without a fresh sample "
+                    f"(bus.max_stale_s {self.max_stale_s * 1e3:g} ms)" if realtime
+                    else f"{self.max_consecutive_misses} consecutive cycles")
+            hint = ("; in realtime mode this means the drives or this machine stalled for longer than the "
+                    "miss policy allows (see 'hilbridge bench', --rt-priority, --cpu): a longer "
+                    "bus.max_stale_s, a longer period, or lockstep" if realtime else "")
             raise BusTimeoutError(
-                f"nodes {worst}: TPDOs missing in {self.max_consecutive_misses} consecutive cycles "
-                f"(last at cycle {sample.cycle}, deadline {self.deadline_s * 1e3:.1f} ms){hint}")
+                f"nodes {worst}: TPDOs missing in {rule} (last at cycle {sample.cycle}, deadline "
+                f"{self.deadline_s * 1e3:.1f} ms){hint}")
 
 
 def safe_commands(n_joints: int, command: int = Command.QUICK_STOP) -> tuple[np.ndarray, list[int]]:

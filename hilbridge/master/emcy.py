@@ -63,6 +63,12 @@ class EmcyConsumer:
             if emcy.code != EmcyCode.NO_ERROR:
                 self._unhandled.append(rec)
 
+    @property
+    def pending(self) -> bool:
+        """A fault EMCY came that :meth:`raise_if_fault` has not reported yet (read without the
+        lock: the cycle asks this every cycle, and a list's truth is one atomic read)."""
+        return bool(self._unhandled)
+
     def take_faults(self) -> list[EmcyRecord]:
         """The fault EMCYs received since the last call."""
         with self._lock:

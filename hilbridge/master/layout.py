@@ -13,8 +13,9 @@ compiled PDO codec (:func:`hilbridge.protocol.pdo.compile_si_codec`). RPDOs that
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -78,6 +79,12 @@ class CycleLayout:
     resolutions: tuple[Mapping[str, float | None], ...]
     float_rows: tuple[int, ...] = ()  # rows of MEASURED carried, physical (one float array each)
     int_rows: tuple[int, ...] = ()  # rows of MEASURED carried, integer words
+    decode_slots: Callable[[Sequence[bytes | bytearray | None]], "DecodedCycle"] | None = None
+    """The compiled decoder of one SYNC: TPDO payloads in ``tpdos`` order, None where missing
+    (see :func:`compile_cycle_codec`; :func:`decode_tpdos` is it with the payloads by COB-ID)."""
+    encode_values: Callable[[Sequence[float], Sequence[int]], tuple[tuple[bytes, ...], int]] | None = None
+    """The compiled encoder of one cycle: (motor torques, controlwords) per joint -> (payloads
+    in ``rpdos`` order, bit mask of the joints whose torque saturated)."""
 
     @property
     def n_joints(self) -> int:
@@ -167,9 +174,11 @@ def make_layout(node_ids: Sequence[int], nodes: Mapping[int, NodePdos] | None = 
         rplans.append(RpdoPlan(cob, codec, tuple(fields)))
     measured = tuple(s.name for s in MEASURED if s.name in carried)
     rows = [k for k, s in enumerate(MEASURED) if s.name in carried]
-    return CycleLayout(ids, nodes, tpdo, {c: tuple(v) for c, v in rpdo.items()}, tuple(tplans), tuple(rplans),
-                       measured, tuple(res), tuple(k for k in rows if not MEASURED[k].integer),
-                       tuple(k for k in rows if MEASURED[k].integer))
+    out = CycleLayout(ids, nodes, tpdo, {c: tuple(v) for c, v in rpdo.items()}, tuple(tplans), tuple(rplans),
+                      measured, tuple(res), tuple(k for k in rows if not MEASURED[k].integer),
+                      tuple(k for k in rows if MEASURED[k].integer))
+    decode, encode = compile_cycle_codec(out)
+    return dataclasses.replace(out, decode_slots=decode, encode_values=encode)
 
 
 @dataclass(frozen=True, slots=True)
@@ -178,6 +187,8 @@ class DecodedCycle:
 
     measurements: DriveMeasurements
     fresh: np.ndarray  # bool per joint: every TPDO of the joint arrived
+    complete: bool = True  # every joint is fresh
+    statuswords: tuple[int, ...] = ()  # per joint, STATUSWORD_MISSING where it did not arrive or is not mapped
 
 
 def decode_tpdos(layout: CycleLayout, frames: Mapping[int, bytes]) -> DecodedCycle:
@@ -186,24 +197,8 @@ def decode_tpdos(layout: CycleLayout, frames: Mapping[int, bytes]) -> DecodedCyc
     A joint with a missing TPDO gets NaN in the signals of that TPDO (never an old value) and
     ``fresh[j] = False``; a missing statusword is :data:`STATUSWORD_MISSING`.
     """
-    n = layout.n_joints
-    values = [[m] * n for m in _MISSING]
-    fresh = [True] * n
-    for plan in layout.tpdos:
-        data = frames.get(plan.cob_id)
-        if data is None:
-            fresh[plan.joint] = False
-            continue
-        j = plan.joint
-        for row, v in zip(plan.rows, plan.codec.decode(data)):
-            values[row][j] = v
-    out = {}
-    floats = np.array([values[k] for k in layout.float_rows], dtype=float)  # one array: rows are views
-    for i, k in enumerate(layout.float_rows):
-        out[MEASURED[k].name] = floats[i]
-    for k in layout.int_rows:
-        out[MEASURED[k].name] = np.array(values[k], dtype=np.int64)
-    return DecodedCycle(DriveMeasurements(**out), np.array(fresh, dtype=bool))
+    decode = layout.decode_slots or compile_cycle_codec(layout)[0]
+    return decode([frames.get(plan.cob_id) for plan in layout.tpdos])
 
 
 @dataclass(frozen=True, slots=True)
@@ -219,18 +214,10 @@ def encode_rpdos(layout: CycleLayout, tau_m_nm: Sequence[float], controlwords: S
     n = layout.n_joints
     if len(tau_m_nm) != n or len(controlwords) != n:
         raise ProtocolError(f"{n} joints, got {len(tau_m_nm)} torques and {len(controlwords)} controlwords")
-    given = {"motor_torque_nm": tau_m_nm, "controlword": controlwords}
-    rows = [given[s.name] for s in COMMANDED]  # a new command signal of the table fails here, by name
-    out: dict[int, bytes] = {}
-    saturated = [False] * n
-    for plan in layout.rpdos:
-        data, sat = plan.codec.encode([rows[row][j] for j, row in plan.fields])
-        out[plan.cob_id] = data
-        if sat:
-            for k, (j, _) in enumerate(plan.fields):
-                if sat >> k & 1:
-                    saturated[j] = True
-    return EncodedCommands(out, np.array(saturated, dtype=bool))
+    encode = layout.encode_values or compile_cycle_codec(layout)[1]
+    datas, saturated = encode(tau_m_nm, controlwords)
+    return EncodedCommands({plan.cob_id: d for plan, d in zip(layout.rpdos, datas)},
+                           np.array([bool(saturated >> j & 1) for j in range(n)], dtype=bool))
 
 
 @dataclass(frozen=True, slots=True)
@@ -256,3 +243,76 @@ def decode_rpdos(layout: CycleLayout, frames: Mapping[int, bytes]) -> DecodedCom
 
 
 _COMMAND_ROW_BY_NAME = {s.name: k for k, s in enumerate(COMMANDED)}
+
+
+# --------------------------------------------------------------------------- the compiled cycle
+# One SYNC's decode and one cycle's encode are generated per layout, like the PDO codec itself:
+# the per-plan loops, the per-field list indexing and the dict of rows cost about 20 us a cycle
+# in Python (2 joints, measured with 'tools/bench'); the generated code is straight-line calls of
+# the plans' codecs into local variables and one array per signal kind.
+_COMMAND_ARGS = {"motor_torque_nm": "tau", "controlword": "cw"}
+
+
+def compile_cycle_codec(layout: CycleLayout) -> tuple[Callable, Callable]:
+    """(decode, encode) of one cycle of ``layout``, generated Python.
+
+    ``decode(slots)``: the TPDO payloads in ``layout.tpdos`` order (None where missing) ->
+    :class:`DecodedCycle`, exactly what the per-plan loop gives (same codecs, same order).
+    ``encode(tau, cw)``: per joint the motor torque (N m) and controlword -> (the RPDO payloads
+    in ``layout.rpdos`` order, bit mask of the joints whose torque saturated).
+    """
+    unknown = [s.name for s in COMMANDED if s.name not in _COMMAND_ARGS]
+    if unknown:  # a new command signal of the table must be given a value here, by name
+        raise ProtocolError(f"the master does not know how to command {unknown}")
+    n = layout.n_joints
+    frow = {k: i for i, k in enumerate(layout.float_rows)}
+    irow = {k: i for i, k in enumerate(layout.int_rows)}
+    fvar = [f"f{i}" for i in range(len(frow) * n)]
+    ivar = [f"i{i}" for i in range(len(irow) * n)]
+    ns: dict = {"nan": math.nan, "array": np.array, "float64": np.float64, "int64": np.int64,
+                "bool_": np.bool_, "DecodedCycle": DecodedCycle, "DriveMeasurements": DriveMeasurements}
+    lines = ["def decode(slots):"]
+    if fvar:
+        lines.append(f"    {' = '.join(fvar)} = nan")
+    if ivar:
+        lines.append(f"    {' = '.join(ivar)} = {STATUSWORD_MISSING}")
+    lines.append(f"    {' = '.join(f'ok{j}' for j in range(n))} = True")
+    for p, tplan in enumerate(layout.tpdos):
+        ns[f"dec{p}"] = tplan.codec.decode
+        targets = [f"f{frow[r] * n + tplan.joint}" if r in frow else f"i{irow[r] * n + tplan.joint}" for r in tplan.rows]
+        lines += [f"    d = slots[{p}]",
+                  "    if d is None:",
+                  f"        ok{tplan.joint} = False",
+                  "    else:",
+                  f"        {''.join(t + ', ' for t in targets)}= dec{p}(d)"]
+    kwargs = []
+    if fvar:
+        lines.append(f"    fl = array(({''.join(v + ', ' for v in fvar)}), dtype=float64).reshape({len(frow)}, {n})")
+        kwargs += [f"{MEASURED[k].name}=fl[{i}]" for k, i in frow.items()]
+    if ivar:
+        lines.append(f"    it = array(({''.join(v + ', ' for v in ivar)}), dtype=int64).reshape({len(irow)}, {n})")
+        kwargs += [f"{MEASURED[k].name}=it[{i}]" for k, i in irow.items()]
+    oks = "".join(f"ok{j}, " for j in range(n))
+    sw = _MEASURED_ROW.get(signal_table.BY_NAME["statusword"].key)
+    words = "".join(f"i{irow[sw] * n + j}, " for j in range(n)) if sw in irow else f"{(STATUSWORD_MISSING,) * n!r}"
+    # a complete cycle shares one read-only all-fresh array (most cycles: no allocation for it)
+    all_fresh = np.ones(n, dtype=bool)
+    all_fresh.flags.writeable = False
+    ns["ALL_FRESH"] = all_fresh
+    lines += [f"    if {' and '.join(f'ok{j}' for j in range(n))}:",
+              f"        return DecodedCycle(DriveMeasurements({', '.join(kwargs)}), ALL_FRESH, True, ({words}))",
+              f"    return DecodedCycle(DriveMeasurements({', '.join(kwargs)}), array(({oks}), dtype=bool_), False,",
+              f"                        ({words}))",
+              "",
+              "def encode(tau, cw):",
+              "    sat = 0"]
+    rows = {_COMMANDED_ROW[s.key]: _COMMAND_ARGS[s.name] for s in COMMANDED}
+    for p, plan in enumerate(layout.rpdos):
+        ns[f"enc{p}"] = plan.codec.encode
+        values = "".join(f"{rows[row]}[{j}], " for j, row in plan.fields)
+        lines += [f"    d{p}, s = enc{p}(({values}))", "    if s:"]
+        lines += [f"        if s & {1 << k}:\n            sat |= {1 << j}" for k, (j, _) in enumerate(plan.fields)]
+    lines.append(f"    return ({''.join(f'd{p}, ' for p in range(len(layout.rpdos)))}), sat")
+    source = "\n".join(lines) + "\n"
+    exec(compile(source, "<cycle codec>", "exec"), ns)  # noqa: S102 - our own generated code
+    return ns["decode"], ns["encode"]

@@ -8,7 +8,6 @@ The bus is injected and is not shut down here: whoever built it owns it.
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import os
 from collections.abc import Mapping
@@ -21,6 +20,7 @@ from hilbridge.protocol import codec
 from hilbridge.protocol.cia402 import Command
 from hilbridge.protocol.constants import OD_CONSUMER_HEARTBEAT, OD_CONTROLWORD, NmtCommand
 from hilbridge.protocol.pdo import NodePdos
+from hilbridge.rt import DEFAULT_SPIN_S
 from hilbridge.signals import DriveCommands, DriveMeasurements
 
 from .bringup import BringUpConfig, BringUpReport, bring_up
@@ -44,7 +44,10 @@ class MasterConfig:
         period_s: control period (s).
         mode: lockstep (emulator advances one period per SYNC) or realtime (SYNC on the wall clock).
         deadline_s: TPDO wait after SYNC (s); None for the mode's default.
-        max_consecutive_misses: default stale policy of ``exchange``.
+        max_consecutive_misses: the miss policy in cycles (see :mod:`.cycle`).
+        max_stale_s: the miss policy in realtime, in time (s): a joint without a fresh sample for
+            this long (and ``max_consecutive_misses`` cycles) stops the run; 0: cycles only.
+        spin_s: realtime: spin on the clock this long before each tick (s).
         sdo_timeout_s: SDO answer timeout during bring-up (s).
         shutdown_sdo_timeout_s: SDO answer timeout during shutdown (s), short: a dead node must
             not hold up the others.
@@ -58,6 +61,8 @@ class MasterConfig:
     mode: ClockMode = ClockMode.LOCKSTEP
     deadline_s: float | None = None
     max_consecutive_misses: int = 3
+    max_stale_s: float = 0.0
+    spin_s: float = DEFAULT_SPIN_S
     sdo_timeout_s: float = 0.5
     shutdown_sdo_timeout_s: float = 0.1
     poll_cycle: bool = True
@@ -98,6 +103,7 @@ class Master:
         self.cycle = CyclicExchange(
             self.network, self.layout, period_s=config.period_s, mode=config.mode, emcy=self.emcy,
             deadline_s=config.deadline_s, max_consecutive_misses=config.max_consecutive_misses,
+            max_stale_s=config.max_stale_s, spin_s=config.spin_s,
         )
         self.report = BringUpReport()
         self.shutdown_report: ShutdownReport | None = None
@@ -134,28 +140,36 @@ class Master:
     # --- cycle (delegates) ----------------------------------------------------------------------
     # The cyclic phase receives on the calling thread (see ``MasterConfig.poll_cycle``): the first
     # cycle pauses the notifier thread; an error of a cycle and shutdown start it again (SDO, NMT
-    # waits and anything the caller does after a failed cycle need it).
-    @contextlib.contextmanager
-    def _cyclic(self, *, enter: bool = True):
-        if enter and self.config.poll_cycle and not self.network.paused and self.network.running:
+    # waits and anything the caller does after a failed cycle need it). Plain try/except, not a
+    # context manager: these run every cycle (a generator-based one costs about 2 us a call).
+    def _enter_cyclic(self) -> None:
+        if self.config.poll_cycle and not self.network.paused and self.network.running:
             self.network.pause_thread()
+
+    def sync_and_collect(self, deadline_s: float | None = None) -> CycleSample:
+        if not self.network.paused:
+            self._enter_cyclic()
         try:
-            yield
+            return self.cycle.sync_and_collect(deadline_s)
         except BaseException:
             self.network.resume_thread()
             raise
 
-    def sync_and_collect(self, deadline_s: float | None = None) -> CycleSample:
-        with self._cyclic():
-            return self.cycle.sync_and_collect(deadline_s)
-
     def send_commands(self, tau_m_nm, controlwords=None) -> None:
-        with self._cyclic(enter=False):
+        try:
             self.cycle.send_commands(tau_m_nm, controlwords)
+        except BaseException:
+            self.network.resume_thread()
+            raise
 
     def exchange(self, commands: DriveCommands | None) -> DriveMeasurements:
-        with self._cyclic():
+        if not self.network.paused:
+            self._enter_cyclic()
+        try:
             return self.cycle.exchange(commands)
+        except BaseException:
+            self.network.resume_thread()
+            raise
 
     # --- shutdown -------------------------------------------------------------------------------
     def shutdown(self, reason: str = "shutdown requested") -> str:

@@ -44,6 +44,8 @@ log = logging.getLogger(__name__)
 
 #: A subscriber gets the frame and its receive time (s, python-can timestamp of the bus).
 Subscriber = Callable[[Frame, float], None]
+#: A fast route gets the COB-ID and the payload (see :meth:`Network.route_fast`).
+FastRoute = Callable[[int, "bytes | bytearray"], None]
 
 
 @dataclass(slots=True)
@@ -92,6 +94,7 @@ class Network:
         self._poll_s = poll_s
         self._lock = threading.RLock()
         self._subscribers: dict[int, list[Subscriber]] = {}
+        self._fast: dict[int, FastRoute] = {}  # polling mode: COB-ID -> the cycle's own receiver
         self._notifier: can.Notifier | None = None
         self._tasks: list[can.broadcastmanager.CyclicSendTaskABC] = []
         self._closed = False
@@ -159,6 +162,24 @@ class Network:
             raise self._bus_error_of(exc) from exc
         if msg is None:
             return False
+        route = self._fast.get(msg.arbitration_id)
+        if route is not None and not (msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame) \
+                and len(msg.data) <= 8:
+            # the cyclic TPDOs: recorded and counted as in _on_message, handed over without a Frame.
+            # Never one of our own frames (a fast route is a COB-ID this master does not send), so
+            # the loopback filter of _on_message has nothing to drop here.
+            msg.is_rx = True
+            with self._lock:
+                if self.recorder is not None:
+                    self.recorder.write(msg)
+                self.counters.received += 1
+                try:
+                    route(msg.arbitration_id, msg.data)
+                except Exception as exc:  # noqa: BLE001 - as for the subscribers
+                    self.counters.callback_errors += 1
+                    self.last_callback_error = exc
+                    log.exception("fast route of 0x%03X failed", msg.arbitration_id)
+            return True
         self._on_message(msg)
         return True
 
@@ -236,6 +257,17 @@ class Network:
         """Call ``callback(frame, timestamp_s)`` for every received frame with this COB-ID."""
         with self._lock:
             self._subscribers.setdefault(cob_id, []).append(callback)
+
+    def route_fast(self, cob_id: int, callback: FastRoute | None) -> None:
+        """In polling mode, hand every standard data frame of ``cob_id`` to ``callback(cob_id, data)``
+        (``data`` python-can's bytearray, not to be changed) instead of the subscribers: recorded
+        and counted the same, without making a :class:`Frame` (the cycle's TPDOs, four or more a
+        cycle). Only for a COB-ID this master never sends. None removes the route."""
+        with self._lock:
+            if callback is None:
+                self._fast.pop(cob_id, None)
+            else:
+                self._fast[cob_id] = callback
 
     def unsubscribe(self, cob_id: int, callback: Subscriber) -> None:
         with self._lock:
