@@ -23,27 +23,32 @@ mutable object it touches is pinocchio's scratch Data inside ``params.dynamics``
 
 How the step is kept cheap (issue 8; ``hilbridge.benchmarks.controller`` measures it): with
 ``b = a_r - Lambda s`` the terms ``-A Lambda s + (M a_r + C v_r + g) + J a_r`` of (16, 25, 27) are
-``(M b + C v_r + g) + J b`` (linear in the acceleration), two RNEA calls and no mass matrix; the
-adaptive law's regressor is only its unknown columns Y_m2 (two regressor calls); constants that do
-not change between cycles (limits, (I + K_p)^-1 J, T K_a) are computed once in ``ControllerParams``;
-the inputs are checked for NaN/inf in one reduction over all of them (each signal is looked at, to
-name it, only when that fails). The results equal the straightforward form within rounding
-(tests/science/test_control_reference.py).
+``(M b + C v_r + g) + J b`` (linear in the acceleration): two RNEA calls and no mass matrix; the
+adaptive law's Y_m2 comes from two regressor calls (the two-call form of ``hilbridge.model.dynamics``).
+All the rest is per joint (diagonal gains) and runs in two compiled loops (``kernels``), one before
+and one after pinocchio, with the constants that do not change between cycles (limits,
+(I + K_p)^-1 J, T K_a) computed once in ``ControllerParams``; the inputs are checked for NaN/inf in
+the first loop, and each signal is looked at, to name it, only when that check fails. The results
+equal the straightforward form within rounding (tests/science/test_control_reference.py).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import numpy as np
+import pinocchio as pin
 
 from hilbridge.config import HilConfig
 from hilbridge.errors import ConfigError, NonFiniteSignalError
 from hilbridge.model.dynamics import Dynamics
 from hilbridge.model.robot import RobotModel
 from hilbridge.signals import DriveCommands, DriveMeasurements
+
+from hilbridge.control import kernels
+from hilbridge.control.kernels import LawCode
 
 LAWS = ("baseline", "nonadaptive", "adaptive")
 Law = Literal["baseline", "nonadaptive", "adaptive"]
@@ -80,26 +85,29 @@ class ControllerParams:
 class _Derived:
     """Constants of ``step`` computed once from ``ControllerParams`` (same arithmetic as in the loop)."""
 
-    q_lo: np.ndarray
-    q_hi: np.ndarray
-    v_lo: np.ndarray
-    v_hi: np.ndarray
-    tau_lo: np.ndarray
-    tau_hi: np.ndarray
-    j_eff: np.ndarray  # J (baseline) or (I + K_p)^-1 J (the others), diagonal
+    law_code: LawCode
+    joint_refs: np.ndarray  # rows kernels.K .. LAMBDA: stiffness, position and velocity limits, Lambda
+    joint_torques: np.ndarray  # rows kernels.J_EFF .. TAU_HI: J or (I + K_p)^-1 J, K_p, eps K_d, torque limits
     period_ka: np.ndarray  # T K_a
     columns: np.ndarray  # unknown_columns as an index array
+    no_columns: np.ndarray  # (n, 0): the regressor arguments of the laws without adaptation
 
 
 def _derive(p: ControllerParams) -> _Derived:
     J = p.motor_inertia_kg_m2
+    vmax, lim = p.velocity_limit_rad_per_s, p.torque_limit_nm
+    refs = np.empty((6, len(J)))
+    refs[kernels.K], refs[kernels.Q_LO], refs[kernels.Q_HI] = (
+        p.stiffness_nm_per_rad, p.position_limit_rad[:, 0], p.position_limit_rad[:, 1])
+    refs[kernels.V_LO], refs[kernels.V_HI], refs[kernels.LAMBDA] = -vmax, vmax, p.lambda_per_s
+    torques = np.empty((5, len(J)))
+    torques[kernels.J_EFF] = J if p.law == "baseline" else J / (1.0 + p.kp)
+    torques[kernels.KP], torques[kernels.EPS_KD] = p.kp, p.eps_kd_s
+    torques[kernels.TAU_LO], torques[kernels.TAU_HI] = -lim, lim
     return _Derived(
-        q_lo=p.position_limit_rad[:, 0].copy(), q_hi=p.position_limit_rad[:, 1].copy(),
-        v_lo=-p.velocity_limit_rad_per_s, v_hi=p.velocity_limit_rad_per_s,
-        tau_lo=-p.torque_limit_nm, tau_hi=p.torque_limit_nm,
-        j_eff=J if p.law == "baseline" else J / (1.0 + p.kp),
-        period_ka=p.period_s * p.ka,
-        columns=np.asarray(p.unknown_columns, dtype=np.intp))
+        law_code=LawCode[p.law.upper()], joint_refs=refs, joint_torques=torques,
+        period_ka=np.ascontiguousarray(p.period_s * p.ka, dtype=float),
+        columns=np.asarray(p.unknown_columns, dtype=np.intp), no_columns=np.empty((len(J), 0)))
 
 
 @dataclass(frozen=True)
@@ -121,9 +129,9 @@ class Desired:
     a: np.ndarray
 
 
-@dataclass(frozen=True, slots=True)
-class StepInfo:
-    """Signals of one step, for logging and metrics."""
+class StepInfo(NamedTuple):
+    """Signals of one step, for logging and metrics (immutable; a NamedTuple because one is made
+    every cycle and it costs a quarter of a frozen dataclass, measured)."""
 
     s: np.ndarray
     q_error: np.ndarray
@@ -171,19 +179,18 @@ _INPUT_NAMES = ("link_position_rad", "motor_position_rad", "joint_torque_nm", "j
                 "desired.q", "desired.v", "desired.a")
 
 
-def _all_finite(x: np.ndarray) -> bool:
-    # one C-level reduction: a NaN or inf anywhere makes the sum NaN or inf. A sum that overflows
-    # from finite values is a false alarm, which _raise_non_finite below sorts out.
-    return math.isfinite(np.add.reduce(x))
-
-
 def _raise_non_finite(signals: tuple[tuple[str, np.ndarray], ...], cycle: int) -> None:
     """Raise NonFiniteSignalError for the first non-finite entry of the first signal that has one."""
     for name, x in signals:
-        bad = ~np.isfinite(np.asarray(x, dtype=float))
+        bad = ~np.isfinite(x)
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
-            raise NonFiniteSignalError(f"{name}[{i}]", float(np.asarray(x)[i]), cycle=cycle)
+            raise NonFiniteSignalError(f"{name}[{i}]", float(x[i]), cycle=cycle)
+
+
+def _f64(x: np.ndarray) -> np.ndarray:
+    # the kernels' argument type; no copy when x is one already
+    return np.ascontiguousarray(x, dtype=np.float64)
 
 
 def step(params: ControllerParams, state: ControllerState, meas: DriveMeasurements,
@@ -191,61 +198,42 @@ def step(params: ControllerParams, state: ControllerState, meas: DriveMeasuremen
     """One control cycle of ``params.law``: (16) baseline, (21, 25) nonadaptive, (26-28) adaptive.
 
     Raises NonFiniteSignalError naming the signal on NaN/inf (measurements, desired, motor torque).
+    The arrays returned are new, not to be modified in place (the state and the info share some).
     """
     k = state.cycle
     c = params.derived
-    q = np.asarray(meas.link_position_rad, dtype=float)
-    tau = np.asarray(meas.joint_torque_nm, dtype=float)
-    tau_dot = np.asarray(meas.joint_torque_rate_nm_per_s, dtype=float)
-    theta = np.asarray(meas.motor_position_rad, dtype=float)
-    inputs = (q, theta, tau, tau_dot, desired.q, desired.v, desired.a)
-    if not _all_finite(np.concatenate(inputs)):
+    inputs = (_f64(meas.link_position_rad), _f64(meas.motor_position_rad), _f64(meas.joint_torque_nm),
+              _f64(meas.joint_torque_rate_nm_per_s), _f64(desired.q), _f64(desired.v), _f64(desired.a))
+    q, _, tau, tau_dot, _, _, _ = inputs
+    first = state.q_fine_prev is None
+    v_prev = _f64(state.v_est)
+    # velocity estimate, clamped desired state (reported), (23, 24) and b = a_r - Lambda s
+    refs, desired_clamped, finite = kernels.references(
+        *inputs, v_prev, v_prev if state.q_fine_prev is None else _f64(state.q_fine_prev), first,
+        c.joint_refs, params.period_s, params.velocity_alpha)
+    if not finite:
         _raise_non_finite(tuple(zip(_INPUT_NAMES, inputs)), k)
 
-    # Velocity estimate (see module docstring).
-    q_fine = theta - tau / params.stiffness_nm_per_rad
-    if state.q_fine_prev is None:
-        v_est = state.v_est
+    # M b + C v_r + g = 2 rnea(q, w+ / sqrt 2, b / 2) - rnea(q, w-, 0) (hilbridge.model.dynamics)
+    model, data, zero = params.dynamics.model, params.dynamics.data, params.dynamics.zero
+    w_plus, w_minus = refs[kernels.W_PLUS], refs[kernels.W_MINUS]
+    t_plus = pin.rnea(model, data, q, w_plus, refs[kernels.B_HALF]).copy()  # the next call may reuse it
+    t_minus = pin.rnea(model, data, q, w_minus, zero)
+    if c.law_code == LawCode.ADAPTIVE:  # Y_m2 at a_r, the same way
+        y_plus = pin.computeJointTorqueRegressor(model, data, q, w_plus, refs[kernels.A_R_HALF]).take(c.columns, axis=1)
+        y_minus = pin.computeJointTorqueRegressor(model, data, q, w_minus, zero)
     else:
-        raw = (q_fine - state.q_fine_prev) / params.period_s
-        v_est = state.v_est + params.velocity_alpha * (raw - state.v_est)
+        y_plus = y_minus = c.no_columns
+    # tau_d = -K_s s + (M_known a_r + C v_r + g) + J_eff a_r [+ Y_m2 p_hat], K_s = (M_known + J_eff) Lambda;
+    # tau_m (16) or (21, 25, 27); p_hat (28) with its dead zone
+    out, torque_clamped, p_hat, adapting, finite = kernels.torques(
+        t_plus, t_minus, y_plus, y_minus, c.columns, refs, tau, tau_dot, _f64(state.p_hat), c.joint_torques,
+        int(c.law_code), params.dead_zone_c0, c.period_ka)
+    if not finite:
+        _raise_non_finite((("motor_torque_nm", out[kernels.TAU_M]),), k)
 
-    # Desired state kept inside the position and velocity limits (clamped and reported);
-    # maximum-then-minimum is what np.clip does, without its Python-level dispatch.
-    qd = np.minimum(np.maximum(desired.q, c.q_lo), c.q_hi)
-    vd = np.minimum(np.maximum(desired.v, c.v_lo), c.v_hi)
-    desired_clamped = (qd != desired.q) | (vd != desired.v)
-
-    # (23, 24)
-    lam = params.lambda_per_s
-    e = q - qd
-    v_r = vd - lam * e
-    a_r = desired.a - lam * (v_est - vd)
-    s = v_est - v_r
-    b = a_r - lam * s  # -A Lambda s + M a_r + J a_r = M b + J b
-
-    dyn = params.dynamics
-    p_hat = state.p_hat
-    adapting = False
-    # tau_d = -K_s s + (M_known a_r + C v_r + g) + J_eff a_r [+ Y_m2 p_hat], K_s = (M_known + J_eff) Lambda
-    tau_d = dyn.slotine_li_torque(q, v_est, v_r, b)
-    tau_d += c.j_eff * b
-    if params.law == "baseline":  # (16): tau_d is tau_rigid
-        tau_m = tau_d - params.eps_kd_s * tau_dot
-    else:  # (21, 25), (26, 27)
-        y2 = None
-        if params.law == "adaptive":
-            y2 = dyn.slotine_li_regressor(q, v_est, v_r, a_r, c.columns)
-            tau_d += y2 @ p_hat
-        tau_m = tau_d - params.kp * (tau - tau_d) - params.eps_kd_s * tau_dot
-        if y2 is not None and float(s @ s) > params.dead_zone_c0:  # (28) with its dead zone
-            p_hat = p_hat - c.period_ka * (y2.T @ s)
-            adapting = True
-
-    if not _all_finite(tau_m):
-        _raise_non_finite((("motor_torque_nm", tau_m),), k)
-    tau_cmd = np.minimum(np.maximum(tau_m, c.tau_lo), c.tau_hi)
-    new_state = ControllerState(p_hat=p_hat, q_fine_prev=q_fine, v_est=v_est, cycle=k + 1)
-    info = StepInfo(s=s, q_error=e, v_est=v_est, tau_d=tau_d, torque_clamped=tau_cmd != tau_m,
-                    desired_clamped=desired_clamped, adapting=adapting)
-    return DriveCommands(motor_torque_nm=tau_cmd), new_state, info
+    v_est = state.v_est if first else refs[kernels.V_EST]
+    new_state = ControllerState(p_hat=p_hat, q_fine_prev=refs[kernels.Q_FINE], v_est=v_est, cycle=k + 1)
+    info = StepInfo(s=refs[kernels.S], q_error=refs[kernels.Q_ERROR], v_est=v_est, tau_d=out[kernels.TAU_D],
+                    torque_clamped=torque_clamped, desired_clamped=desired_clamped, adapting=adapting)
+    return DriveCommands(motor_torque_nm=out[kernels.TAU_CMD]), new_state, info

@@ -29,7 +29,7 @@ import numpy as np
 import pinocchio as pin
 
 # w+ / sqrt 2 = (v + v_r) / (2 sqrt 2)
-_PLUS_SCALE = 0.5 / math.sqrt(2.0)
+PLUS_SCALE = 0.5 / math.sqrt(2.0)
 
 
 class Dynamics:
@@ -39,7 +39,7 @@ class Dynamics:
         self.model = model
         self.data = model.createData()
         self.n = model.nv
-        self._zero = np.zeros(self.n)
+        self.zero = np.zeros(self.n)  # a zero velocity or acceleration (not to be modified)
 
     def mass_matrix(self, q: np.ndarray) -> np.ndarray:
         M = pin.crba(self.model, self.data, q)
@@ -77,20 +77,20 @@ class Dynamics:
                              columns: np.ndarray | None = None) -> np.ndarray:
         """Y_m with ``M(q) a_r + C(q, v) v_r + g(q) = Y_m pi``; shape (n, 10 n), or (n, len(columns))
         with only the given columns (two regressor calls, see the module docstring)."""
-        y1 = pin.computeJointTorqueRegressor(self.model, self.data, q, _PLUS_SCALE * (v + v_r), 0.5 * a_r)
+        y1 = pin.computeJointTorqueRegressor(self.model, self.data, q, PLUS_SCALE * (v + v_r), 0.5 * a_r)
         if columns is None:
             y = 2.0 * y1  # a new array: pinocchio's next call overwrites y1
-            y -= pin.computeJointTorqueRegressor(self.model, self.data, q, 0.5 * (v - v_r), self._zero)
+            y -= pin.computeJointTorqueRegressor(self.model, self.data, q, 0.5 * (v - v_r), self.zero)
             return y
         y = y1.take(columns, axis=1)
         y *= 2.0
-        y -= pin.computeJointTorqueRegressor(self.model, self.data, q, 0.5 * (v - v_r), self._zero).take(columns, axis=1)
+        y -= pin.computeJointTorqueRegressor(self.model, self.data, q, 0.5 * (v - v_r), self.zero).take(columns, axis=1)
         return y
 
     def slotine_li_torque(self, q: np.ndarray, v: np.ndarray, v_r: np.ndarray, a_r: np.ndarray) -> np.ndarray:
         """``M a_r + C(q, v) v_r + g`` for the model's own parameters (two RNEA calls)."""
-        t = 2.0 * pin.rnea(self.model, self.data, q, _PLUS_SCALE * (v + v_r), 0.5 * a_r)
-        t -= pin.rnea(self.model, self.data, q, 0.5 * (v - v_r), self._zero)
+        t = 2.0 * pin.rnea(self.model, self.data, q, PLUS_SCALE * (v + v_r), 0.5 * a_r)
+        t -= pin.rnea(self.model, self.data, q, 0.5 * (v - v_r), self.zero)
         return t
 
     def unknown_columns(self, unknown_index: tuple[int, ...], joint: int | None = None) -> list[int]:

@@ -68,3 +68,36 @@ def test_dead_zone_stops_adaptation(cfg2, robot2):
     np.testing.assert_array_equal(st.p_hat, 0.0)
     _, st2, info = step(p, st, _meas(q, tau), _desired(q + 0.1))  # now s = Lambda e is large
     assert info.adapting and np.any(st2.p_hat != 0.0)
+
+
+@pytest.mark.parametrize("signal,index", [("q", 1), ("v", 0), ("a", 1)])
+def test_non_finite_desired_names_the_signal(cfg2, robot2, signal, index):
+    p = make_params(cfg2, robot2, "adaptive")
+    d = {f: np.array([0.6, 0.8]) for f in ("q", "v", "a")}
+    d[signal][index] = np.inf
+    with pytest.raises(NonFiniteSignalError, match=rf"desired\.{signal}\[{index}\]"):
+        step(p, initial_state(p), _meas([0.5, 0.7]), Desired(**d))
+
+
+def test_finite_inputs_that_overflow_the_torque_name_it(cfg2, robot2):
+    p = make_params(cfg2, robot2, "nonadaptive")
+    m = _meas([0.5, 0.7], tau=(1.7e308, 5.0))  # K_p (tau - tau_d) overflows
+    with pytest.raises(NonFiniteSignalError, match=r"motor_torque_nm\[0\]"):
+        step(p, initial_state(p), m, _desired([0.6, 0.8]))
+
+
+def test_views_and_integer_arrays_are_accepted_and_inputs_left_unchanged(cfg2, robot2):
+    p = make_params(cfg2, robot2, "adaptive")
+    block = np.array([[0.5, 0.0, 0.7, 0.0], [10.0, 0.0, 5.0, 0.0]])
+    q, tau = block[0, ::2], block[1, ::2]  # strided views, as a decoder may hand them over
+    meas = DriveMeasurements(q, q + tau / 1e4, tau, np.zeros(2, dtype=int))
+    desired = _desired([0.6, 0.8])
+    before = [np.array(x, copy=True) for x in (q, tau, desired.q, desired.v, desired.a)]
+    s0 = initial_state(p)
+    cmd, s1, _ = step(p, s0, meas, desired)
+    _, s2, _ = step(p, s1, meas, desired)
+    ref = step(p, s0, _meas([0.5, 0.7]), desired)[0]
+    np.testing.assert_array_equal(cmd.motor_torque_nm, ref.motor_torque_nm)
+    for b, x in zip(before, (q, tau, desired.q, desired.v, desired.a)):
+        np.testing.assert_array_equal(b, x)
+    assert s1.cycle == 1 and s2.cycle == 2 and s0.q_fine_prev is None
