@@ -55,7 +55,8 @@ sensors:
   torque_rate_filter_hz: 200.0           # assumed: the drive low-passes the differentiated torque
   seed: 1
 
-plant:
+physics:
+  engine: pinocchio                      # or mujoco: the same model in MuJoCo (firmware_sim/physics)
   substeps: 2                            # RK4 at 0.5 ms; see firmware_sim/physics/plant.py
 
 control:

@@ -27,6 +27,10 @@ sensors:
   torque_resolution_nm: 0.01
   torque_noise_nm: 0.02                  # assumed
 
+physics:
+  engine: pinocchio                      # or mujoco: the same model in MuJoCo (firmware_sim/physics)
+  substeps: 2                            # RK4; see firmware_sim/physics/plant.py
+
 control:
   period_s: 0.0005                       # 2 kHz: the light wrist joints have boundary-layer modes at 450-950 rad/s that a 1 kHz loop with one period of delay cannot damp (measured: diverges at 1 ms, tracks at 0.5 ms)
   kp: [2.0, 2.0, 2.0, 2.0, 2.0, 2.0, 2.0]                          # paper's K_p = 2 I

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Literal, get_args
 
 from hilbridge.configio import build, read_yaml
 from hilbridge.errors import ConfigError, ProtocolError
@@ -150,10 +150,22 @@ class SensorsConfig:
         _positive("torque_rate_filter_hz", self.torque_rate_filter_hz)
 
 
+PhysicsEngine = Literal["pinocchio", "mujoco"]
+#: the emulator's physics engines (firmware_sim.physics); both integrate the same model the same way
+PHYSICS_ENGINES: tuple[str, ...] = get_args(PhysicsEngine)
+
+
 @dataclass(frozen=True)
-class PlantConfig:
+class PhysicsConfig:
+    """The emulator's plant: Spong's flexible-joint model integrated by classical RK4 under a
+    zero-order hold of the motor torque, by either engine (``firmware_sim.physics``):
+    ``pinocchio`` (pinocchio's ABA for the links, the RK4 stages in numpy) or ``mujoco`` (the same
+    model built with MuJoCo's model-editing API: a rotor joint with the motor inertia as armature
+    and a fixed tendon with stiffness per joint, MuJoCo's own RK4). The two agree to rounding."""
+
+    engine: PhysicsEngine = "pinocchio"
     substeps: int = 2
-    """RK4 sub-steps per control period (see firmware_sim.physics.plant for the choice)."""
+    """RK4 sub-steps per control period, both engines (see firmware_sim.physics.plant for the choice)."""
 
     def _validate(self) -> None:
         if self.substeps < 1:
@@ -291,7 +303,7 @@ class HilConfig:
     load: LoadConfig
     sensors: SensorsConfig
     control: ControlConfig
-    plant: PlantConfig = field(default_factory=PlantConfig)
+    physics: PhysicsConfig = field(default_factory=PhysicsConfig)
     trajectory: TrajectoryConfig = field(default_factory=TrajectoryConfig)
     experiment: ExperimentConfig = field(default_factory=ExperimentConfig)
     bus: BusConfig = field(default_factory=BusConfig)

@@ -2,12 +2,16 @@
 
 State (link side, SI): q, v = q dot (links), theta, w = theta dot (motors after the gear).
 
-    M(q) v_dot + C(q, v) v + g(q) = tau                     (link dynamics, pinocchio ABA)
+    M(q) v_dot + C(q, v) v + g(q) = tau                     (link dynamics)
     J w_dot = tau_m - tau - B w                              (motor, B: viscous motor friction)
     tau = K (theta - q) + D (w - v)                          (joint spring, D: joint damping)
 
 The motor torque tau_m is held constant over each control period (as a drive applies a command
-received on SYNC), and the period is split into ``substeps`` classical RK4 steps.
+received on SYNC), and the period is split into ``substeps`` classical RK4 steps. Two engines
+compute it (``physics.engine``): ``pinocchio`` (pinocchio's ABA for the links,
+:mod:`firmware_sim.physics.pinocchio_engine`) and ``mujoco`` (the same model in MuJoCo, its own RK4,
+:mod:`firmware_sim.physics.mujoco_engine`); they agree to rounding (tests/science/test_engines.py).
+An engine's module is imported only when it is chosen (``import mujoco`` alone takes 0.3-0.7 s).
 
 Why RK4 at 0.5 ms: the fastest mode is the joint oscillation, omega = sqrt(K (1/J + 1/M_min)),
 about 130 rad/s for the default arm (20 Hz). RK4's relative error per step scales as
@@ -20,13 +24,53 @@ factor of 40 margin at 0.5 ms, so stiffer joints (up to about 1e7 N m/rad) still
 
 from __future__ import annotations
 
+import importlib
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
-import pinocchio as pin
 
+from hilbridge.config import PHYSICS_ENGINES
+from hilbridge.errors import ConfigError
 from hilbridge.model.robot import RobotModel
 from hilbridge.signals import DriveMeasurements
+
+from .sensors import DriveSensors
+
+#: engine name -> (module, class), imported when chosen (python-can's way with its interfaces)
+_ENGINE_CLASSES = {"pinocchio": ("firmware_sim.physics.pinocchio_engine", "PinocchioEngine"),
+                   "mujoco": ("firmware_sim.physics.mujoco_engine", "MujocoEngine")}
+assert tuple(_ENGINE_CLASSES) == PHYSICS_ENGINES
+
+
+class Engine(Protocol):
+    """What the plant asks of a physics engine (state x = [q, v, theta, w], 4n floats)."""
+
+    name: str
+
+    def set_state(self, x: np.ndarray) -> None: ...
+
+    def state(self) -> np.ndarray: ...
+
+    def sample(self) -> tuple[list[float], list[float], list[float], list[float]]: ...
+
+    def step(self, u: np.ndarray, period_s: float) -> None: ...
+
+    def accelerations(self, tau_m: np.ndarray) -> np.ndarray: ...
+
+    def gravity(self, q: np.ndarray) -> np.ndarray: ...
+
+    def energy(self) -> float: ...
+
+
+def make_engine(name: str, robot: RobotModel, *, substeps: int) -> Engine:
+    """The engine ``name`` (one of ``hilbridge.config.PHYSICS_ENGINES``) for ``robot``."""
+    try:
+        module, cls = _ENGINE_CLASSES[name]
+    except KeyError:
+        raise ConfigError(f"must be one of {list(PHYSICS_ENGINES)}, got {name!r}", key="physics.engine") from None
+    engine: Engine = getattr(importlib.import_module(module), cls)(robot, substeps=substeps)
+    return engine
 
 
 @dataclass(frozen=True, slots=True)
@@ -42,96 +86,87 @@ class PlantState:
 class FlexibleJointPlant:
     """The coupled physics of all joints; implements the emulator's PlantPort (sense/advance)."""
 
-    def __init__(self, robot: RobotModel, *, period_substeps: int = 2, sensors=None):
+    def __init__(self, robot: RobotModel, *, period_substeps: int = 2, sensors: DriveSensors | None = None,
+                 engine: str = "pinocchio"):
         self.robot = robot
         self.n_joints = robot.n
         self.substeps = int(period_substeps)
-        self._model = robot.true
-        self._data = robot.true.createData()
+        self.engine = make_engine(engine, robot, substeps=self.substeps)
         self.K = robot.stiffness_nm_per_rad
         self.J = robot.motor_inertia_kg_m2
         self.D = robot.damping_nm_s_per_rad
         self.B = robot.motor_friction_nm_s_per_rad
+        self._k, self._d = self.K.tolist(), self.D.tolist()
+        self._damped = bool(np.any(self.D != 0.0))
         self.sensors = sensors
         self.time_s = 0.0
-        n = self.n_joints
-        self._x = np.zeros(4 * n)
-        self._tau_m = np.zeros(n)  # the motor torque of the last period (the current sensor reads it)
+        self._tau_m = [0.0] * robot.n  # the motor torque of the last period (the current sensor reads it)
+        self.engine.set_state(np.zeros(4 * robot.n))
 
     # -- state ----------------------------------------------------------------------------------
     @property
     def state(self) -> PlantState:
         n = self.n_joints
-        x = self._x
-        return PlantState(x[:n].copy(), x[n:2 * n].copy(), x[2 * n:3 * n].copy(), x[3 * n:].copy())
+        x = self.engine.state()
+        return PlantState(x[:n], x[n:2 * n], x[2 * n:3 * n], x[3 * n:])
+
+    def set_state(self, state: PlantState) -> None:
+        self.engine.set_state(np.concatenate([state.q, state.v, state.theta, state.w]).astype(float))
 
     def joint_torque(self) -> np.ndarray:
         """tau = K (theta - q) + D (w - v) in N m."""
-        n = self.n_joints
-        x = self._x
-        return self.K * (x[2 * n:3 * n] - x[:n]) + self.D * (x[3 * n:] - x[n:2 * n])
+        q, v, th, w = self.engine.sample()
+        return np.array(self._torque(q, v, th, w))
+
+    def joint_torque_rate(self) -> np.ndarray:
+        """d tau / dt (exact, from the state) in N m/s (the drive estimates this from samples)."""
+        q, v, th, w = self.engine.sample()
+        return np.array(self._torque_rate(v, w))
 
     def reset_at_rest(self, q0: np.ndarray) -> None:
         """Put the arm at rest at q0 with the springs pre-loaded to hold it against gravity."""
         q0 = np.asarray(q0, dtype=float)
-        g = pin.computeGeneralizedGravity(self._model, self._data, q0)
         n = self.n_joints
-        self._x = np.concatenate([q0, np.zeros(n), q0 + g / self.K, np.zeros(n)])
-        self._tau_m = np.zeros(n)
+        g = self.engine.gravity(q0)
+        self.engine.set_state(np.concatenate([q0, np.zeros(n), q0 + g / self.K, np.zeros(n)]))
+        self._tau_m = [0.0] * n
         self.time_s = 0.0
         if self.sensors is not None:
-            self.sensors.reset(self.state, self.joint_torque(), self.joint_torque_rate())
-
-    def set_state(self, state: PlantState) -> None:
-        self._x = np.concatenate([state.q, state.v, state.theta, state.w]).astype(float)
-
-    def joint_torque_rate(self) -> np.ndarray:
-        """d tau / dt (exact, from the state) in N m/s (the drive estimates this from samples)."""
-        n = self.n_joints
-        x = self._x
-        dx = self._deriv(x, np.zeros(n))  # tau_m only enters w_dot; the D term needs it, ignored here
-        return self.K * (x[3 * n:] - x[n:2 * n]) + self.D * (dx[3 * n:] - dx[n:2 * n])
+            self.sensors.reset(self.joint_torque_rate())
 
     def energy(self) -> float:
         """Total mechanical energy in J (links, motors, springs, gravity)."""
         n = self.n_joints
-        x = self._x
-        q, v, th, w = x[:n], x[n:2 * n], x[2 * n:3 * n], x[3 * n:]
-        kin = pin.computeKineticEnergy(self._model, self._data, q, v)
-        pot = pin.computePotentialEnergy(self._model, self._data, q)
-        return float(kin + pot + 0.5 * np.sum(self.J * w * w) + 0.5 * np.sum(self.K * (th - q) ** 2))
+        x = self.engine.state()
+        th_q, w = x[2 * n:3 * n] - x[:n], x[3 * n:]
+        return float(self.engine.energy() + 0.5 * np.sum(self.J * w * w) + 0.5 * np.sum(self.K * th_q ** 2))
 
-    # -- dynamics -------------------------------------------------------------------------------
-    def _deriv(self, x: np.ndarray, tau_m: np.ndarray) -> np.ndarray:
-        n = self.n_joints
-        q, v, th, w = x[:n], x[n:2 * n], x[2 * n:3 * n], x[3 * n:]
-        tau = self.K * (th - q) + self.D * (w - v)
-        a = pin.aba(self._model, self._data, q, v, tau)
-        return np.concatenate([v, a, w, (tau_m - tau - self.B * w) / self.J])
+    # -- the sensed quantities, on floats (see sensors.py for why) ---------------------------------
+    def _torque(self, q: list[float], v: list[float], th: list[float], w: list[float]) -> list[float]:
+        return [k * (b - a) + d * (y - x) for k, d, a, x, b, y in zip(self._k, self._d, q, v, th, w)]
 
+    def _torque_rate(self, v: list[float], w: list[float]) -> list[float]:
+        rate = [k * (y - x) for k, x, y in zip(self._k, v, w)]
+        if self._damped:  # D (w dot - v dot); tau_m only enters w dot and is left out, as before
+            n = self.n_joints
+            acc = self.engine.accelerations(np.zeros(n)).tolist()
+            rate = [r + d * (wd - vd) for r, d, vd, wd in zip(rate, self._d, acc[:n], acc[n:])]
+        return rate
+
+    # -- PlantPort ------------------------------------------------------------------------------
     def advance(self, motor_torque_nm: np.ndarray, period_s: float) -> None:
         """Integrate one control period with the motor torque held constant (zero-order hold)."""
         u = np.asarray(motor_torque_nm, dtype=float)
-        h = period_s / self.substeps
-        x = self._x
-        f = self._deriv
-        for _ in range(self.substeps):
-            k1 = f(x, u)
-            k2 = f(x + 0.5 * h * k1, u)
-            k3 = f(x + 0.5 * h * k2, u)
-            k4 = f(x + h * k3, u)
-            x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        self._x = x
-        self._tau_m = u.copy()
+        self.engine.step(u, period_s)
+        self._tau_m = u.tolist()
         self.time_s += period_s
 
-    # -- PlantPort ------------------------------------------------------------------------------
     def sense(self) -> DriveMeasurements:
         """The drives' sensors sampled now (the sensor models of ``sensors``; exact without)."""
-        tau = self.joint_torque()
-        tau_dot = self.joint_torque_rate()
-        st = self.state
+        q, v, th, w = self.engine.sample()
+        tau = self._torque(q, v, th, w)
         if self.sensors is None:
-            return DriveMeasurements(link_position_rad=st.q, motor_position_rad=st.theta, joint_torque_nm=tau,
-                                     joint_torque_rate_nm_per_s=tau_dot)
-        return self.sensors.sample(st, tau, tau_dot, self._tau_m)
+            return DriveMeasurements(link_position_rad=np.array(q), motor_position_rad=np.array(th),
+                                     joint_torque_nm=np.array(tau),
+                                     joint_torque_rate_nm_per_s=np.array(self._torque_rate(v, w)))
+        return self.sensors.sample(q, th, tau, self._tau_m)

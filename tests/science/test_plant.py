@@ -5,7 +5,9 @@ import dataclasses
 import numpy as np
 import pytest
 
-from firmware_sim.physics import FlexibleJointPlant, PlantState
+from firmware_sim.physics import DriveSensors, FlexibleJointPlant, PlantState, build_plant
+
+from .plant_reference import ReferencePlant, ReferenceSensors
 
 
 def _perturbed(plant, seed=0):
@@ -65,7 +67,7 @@ def test_closed_boundary_layer_eigenvalues_match_equation_22(cfg2, robot2):
             tau = K * (th - q)
             tau_dot = K * (w - v)
             tau_m = tau_d - kp * (tau - tau_d) - ekd * tau_dot
-            return plant._deriv(x, tau_m)
+            return plant.engine.derivative(x, tau_m)
 
         x0 = np.concatenate([q0, np.zeros(3 * n)])
         x0[2 * n:3 * n] = q0
@@ -88,8 +90,6 @@ def test_closed_boundary_layer_eigenvalues_match_equation_22(cfg2, robot2):
 
 
 def test_sensors_quantise_and_estimate_rate(cfg2, robot2):
-    from firmware_sim.physics import build_plant
-
     plant = build_plant(cfg2, robot=robot2)
     plant.reset_at_rest(np.array([0.6, 0.8]))
     m = plant.sense()
@@ -98,10 +98,96 @@ def test_sensors_quantise_and_estimate_rate(cfg2, robot2):
     np.testing.assert_allclose(m.link_position_rad, [0.6, 0.8], atol=res)
     # a constant torque ramp of 100 N m/s is estimated by the drive to within the noise
     z = dataclasses.replace(cfg2.sensors, torque_noise_nm=0.0, torque_resolution_nm=0.0)
-    from firmware_sim.physics import DriveSensors
-
     s = DriveSensors(z, 2, period_s=1e-3)
     st = plant.state
     for k in range(200):
-        out = s.sample(st, np.array([100.0, -50.0]) * k * 1e-3, np.zeros(2))
+        out = s.sample(st.q, st.theta, np.array([100.0, -50.0]) * k * 1e-3, np.zeros(2))
     np.testing.assert_allclose(out.joint_torque_rate_nm_per_s, [100.0, -50.0], rtol=1e-6)
+
+
+# -- the fast plant against the reference kept in tests/science/plant_reference.py ----------------
+
+def _reference_inputs(robot, plant, steps):
+    hold = plant.joint_torque()
+    return [hold + 8.0 * np.sin(2 * np.pi * 1.5 * k * 1e-3 + np.arange(robot.n)) for k in range(steps)]
+
+
+@pytest.mark.parametrize("name", ["robot2", "robot7"])
+@pytest.mark.parametrize("damped", [False, True])
+def test_fused_rk4_equals_the_stage_by_stage_reference(request, name, damped):
+    robot = request.getfixturevalue(name)
+    if damped:
+        robot = dataclasses.replace(robot, damping_nm_s_per_rad=np.full(robot.n, 3.0),
+                                    motor_friction_nm_s_per_rad=np.full(robot.n, 2.0))
+    new, ref = FlexibleJointPlant(robot), ReferencePlant(robot)
+    q0 = np.linspace(0.3, 0.9, robot.n)
+    new.reset_at_rest(q0)
+    ref.reset_at_rest(q0)
+    np.testing.assert_array_equal(new.engine.state(), ref.x)
+    got, want = [], []
+    for u in _reference_inputs(robot, new, 1000):
+        new.advance(u, 1e-3)
+        ref.advance(u, 1e-3)
+        got.append(new.engine.state())
+        want.append(ref.x)
+    got, want = np.array(got), np.array(want)
+    # rtol 1e-9 of each quantity's size over the run (velocities cross zero: not of each sample)
+    n = robot.n
+    for block in range(4):
+        g, w = got[:, block * n:(block + 1) * n], want[:, block * n:(block + 1) * n]
+        np.testing.assert_allclose(g, w, rtol=0, atol=1e-9 * np.max(np.abs(w)))
+    np.testing.assert_allclose(new.joint_torque(), ref.joint_torque(), rtol=1e-9)
+    np.testing.assert_allclose(new.joint_torque_rate(), ref.joint_torque_rate(), rtol=1e-6, atol=1e-9)
+
+
+def _noisy(cfg, **extra):
+    return dataclasses.replace(cfg.sensors, link_encoder_noise_rad=1e-4, motor_encoder_noise_rad=2e-5,
+                               torque_noise_nm=0.02, motor_current_noise_a=0.05, link_encoder_offset_rad=1e-3,
+                               torque_offset_nm=0.1, **extra)
+
+
+@pytest.mark.parametrize("which", ["default", "all noisy", "motor noise only", "unquantised"])
+def test_sensors_equal_the_reference_sample_for_sample(cfg2, which):
+    """Same numbers, same noise draws in the same order (the draws are taken in blocks)."""
+    sc = {"default": cfg2.sensors, "all noisy": _noisy(cfg2),
+          "motor noise only": dataclasses.replace(cfg2.sensors, torque_noise_nm=0.0, motor_encoder_noise_rad=1e-5),
+          "unquantised": _noisy(cfg2, link_encoder_resolution_rad=0.0, torque_resolution_nm=0.0)}[which]
+    new, ref = DriveSensors(sc, 2, period_s=1e-3), ReferenceSensors(sc, 2, period_s=1e-3)
+    new.reset([1.0, -2.0])
+    ref.reset(np.array([1.0, -2.0]))
+    rng = np.random.default_rng(5)
+    for k in range(1500):  # past one block of draws (1024)
+        q, th, tau, u = (rng.uniform(-3, 3, 2) for _ in range(4))
+        a = new.sample(q.tolist(), th.tolist(), tau.tolist(), u.tolist() if k % 3 else None)
+        b = ref.sample(q, th, tau, u if k % 3 else None)
+        for field in ("link_position_rad", "motor_position_rad", "joint_torque_nm", "joint_torque_rate_nm_per_s"):
+            np.testing.assert_array_equal(getattr(a, field), getattr(b, field), err_msg=f"{field} at {k}")
+        if k % 3:
+            np.testing.assert_array_equal(a.motor_current_a, b.motor_current_a)
+        else:
+            assert a.motor_current_a is None
+
+
+def test_sensors_pass_a_non_finite_value_on(cfg2):
+    s = DriveSensors(cfg2.sensors, 2, period_s=1e-3)
+    m = s.sample([float("nan"), 0.5], [float("inf"), 0.5], [1.0, 2.0], [0.0, 0.0])
+    assert np.isnan(m.link_position_rad[0]) and np.isinf(m.motor_position_rad[0])
+    assert np.isfinite(m.link_position_rad[1]) and np.isfinite(m.joint_torque_nm).all()
+
+
+@pytest.mark.parametrize("engine", ["pinocchio", "mujoco"])
+def test_plant_with_sensors_measures_as_the_reference(cfg2, robot2, engine):
+    sc = _noisy(cfg2)
+    cfg = dataclasses.replace(cfg2, sensors=sc)
+    new = build_plant(cfg, robot=robot2, engine=engine)
+    ref = ReferencePlant(robot2, sensors=ReferenceSensors(sc, 2, period_s=1e-3))
+    q0 = np.array([0.6, 0.8])
+    new.reset_at_rest(q0)
+    ref.reset_at_rest(q0)
+    for u in _reference_inputs(robot2, new, 500):
+        a, b = new.sense(), ref.sense()
+        for field in ("link_position_rad", "motor_position_rad", "joint_torque_nm", "joint_torque_rate_nm_per_s",
+                      "motor_current_a"):
+            np.testing.assert_allclose(getattr(a, field), getattr(b, field), rtol=0, atol=1e-9)
+        new.advance(u, 1e-3)
+        ref.advance(u, 1e-3)
