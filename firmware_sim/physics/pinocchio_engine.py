@@ -1,31 +1,60 @@
-"""The pinocchio engine: pinocchio's ABA for the links, the RK4 stages fused into one matrix product.
+"""The pinocchio engine: pinocchio's ABA for the links, the rest of each RK4 stage compiled (numba).
 
-Why fused: the plant's cost used to be numpy's per-call overhead, not arithmetic (2 joints: about 15
-small-array numpy calls per derivative evaluation, 8 evaluations per 1 ms period, each call about
-as expensive as the ABA itself). Everything in an RK4 stage except the ABA is linear in
+Why compiled: the plant's cost was numpy's per-call overhead, not arithmetic. Each RK4 stage is
+one ABA (pinocchio, C++) and, around it, a few dozen elementwise operations on vectors of n = 2 or
+7 entries (the state update, the joint torque, the motor acceleration, the RK4 sum): as numpy
+calls about 15 per stage, each about as expensive as the ABA itself, 8 stages per 1 ms period.
+Here the elementwise part is one compiled loop over the joints per stage (``stage``), so a stage
+is two calls: ``aba`` and ``stage``. Measured in one run (2 joints): the stage-by-stage numpy
+form 129 µs per period, the same with all the linear part of a stage as one matrix product (three
+calls per stage) 40 µs, this 23 µs; MuJoCo's RK4 on the same model 26 µs.
 
-    z = [u | x | xs | s | acc]          (n + 4n + 4n + n + 4n = 14n floats, one buffer)
-
-where u is the held motor torque, x the state at the start of the sub-step, xs the stage's state,
-s the stage's joint torque (the ABA's input) and then, after the ABA, its link acceleration, and
-acc the running RK4 sum. So one stage is: ``a = aba(q_s, v_s, s)`` written into s, then one
-matrix-vector product ``P_i @ z`` giving the next buffer's [x | xs | s | acc]: three Python-level
-calls per stage instead of about twenty. Two buffers alternate (numpy's dot cannot write over its
-input). The four P_i depend only on the joint constants and the sub-step h (built once per h).
-
-The result equals the stage-by-stage formula to rounding (the products are summed in another
-order): tests/science/test_plant.py keeps that formula as the reference and checks 1000 periods.
+The kernel does the IEEE operations of the numpy form in the same order (numba without fastmath,
+no contraction into fused multiply-adds), so the state equals it bit for bit (tested against the
+former plant kept in tests/science/plant_reference.py). Its signature is explicit: it is compiled,
+or loaded from numba's cache, once when this module is imported.
 """
 
 from __future__ import annotations
 
 import numpy as np
 import pinocchio as pin
+from numba import njit
 
 from hilbridge.model.robot import RobotModel
 
-#: classical RK4: (fraction of h at which the next stage is evaluated, weight of this stage's slope)
-_RK4 = ((0.5, 1.0 / 6.0), (0.5, 2.0 / 6.0), (1.0, 2.0 / 6.0), (None, 1.0 / 6.0))
+# The engine's buffer, 14n floats: the state x at the start of the sub-step, the stage's state xs,
+# the RK4 sum k1 + 2 k2 + 2 k3 + k4, the stage's joint torque (the ABA's input), the held torque u.
+# Rows of the joint constants: K, D, B, J.
+
+
+@njit("void(int64, float64, float64[::1], float64[::1], float64[:, ::1])", cache=True)
+def stage(i, h, buf, a, c):  # pragma: no cover - compiled (numba); tested through the engine
+    """RK4 stage ``i`` (0..3) of the sub-step ``h`` (s), given the ABA's link acceleration ``a``
+    at the stage's state: its slope k_i into the sum, and the next stage's state and joint torque
+    (after the last stage: the new x, which is also the next sub-step's first stage)."""
+    n = a.shape[0]
+    XS, ACC, TAU, U = 4 * n, 8 * n, 12 * n, 13 * n
+    ch = 0.5 * h if i < 2 else h
+    weight = 1.0 if i == 0 or i == 3 else 2.0
+    for j in range(n):
+        ws = buf[XS + 3 * n + j]
+        k = (buf[XS + n + j], a[j], ws, (buf[U + j] - buf[TAU + j] - c[2, j] * ws) / c[3, j])
+        for r in range(4):
+            if i == 0:
+                buf[ACC + r * n + j] = k[r]
+            elif weight == 1.0:
+                buf[ACC + r * n + j] += k[r]
+            else:
+                buf[ACC + r * n + j] += 2.0 * k[r]
+            if i < 3:
+                buf[XS + r * n + j] = buf[r * n + j] + ch * k[r]
+    if i == 3:
+        for r in range(4 * n):
+            buf[r] = buf[r] + (h / 6.0) * buf[ACC + r]
+            buf[XS + r] = buf[r]
+    for j in range(n):
+        buf[TAU + j] = c[0, j] * (buf[XS + 2 * n + j] - buf[XS + j]) + c[1, j] * (buf[XS + 3 * n + j] - buf[XS + n + j])
 
 
 class PinocchioEngine:
@@ -46,36 +75,33 @@ class PinocchioEngine:
         self.J = robot.motor_inertia_kg_m2
         self.D = robot.damping_nm_s_per_rad
         self.B = robot.motor_friction_nm_s_per_rad
-        self._z = (np.zeros(14 * n), np.zeros(14 * n))
-        # per buffer: q_s, v_s, s (ABA inputs), u, the product's output [x | xs | s | acc], xs
-        self._views = tuple((z[5 * n:6 * n], z[6 * n:7 * n], z[9 * n:10 * n], z[:n], z[n:], z[5 * n:9 * n])
-                            for z in self._z)
-        self._cur = 0
-        self._plans: dict[float, tuple[np.ndarray, ...]] = {}
+        self._c = np.ascontiguousarray(np.vstack([self.K, self.D, self.B, self.J]), dtype=float)
+        self._buf = np.zeros(14 * n)
+        b = self._buf
+        self._x, self._q_s, self._v_s = b[:4 * n], b[4 * n:5 * n], b[5 * n:6 * n]
+        self._tau_s, self._u = b[12 * n:13 * n], b[13 * n:]
 
     # -- state ----------------------------------------------------------------------------------
     def set_state(self, x: np.ndarray) -> None:
         n = self.n
         x = np.asarray(x, dtype=float)
-        tau = self.K * (x[2 * n:3 * n] - x[:n]) + self.D * (x[3 * n:] - x[n:2 * n])
-        for z in self._z:
-            z[n:5 * n] = x
-            z[5 * n:9 * n] = x
-            z[9 * n:10 * n] = tau
+        self._buf[:4 * n] = x
+        self._buf[4 * n:8 * n] = x
+        self._tau_s[:] = self.K * (x[2 * n:3 * n] - x[:n]) + self.D * (x[3 * n:] - x[n:2 * n])
 
     def state(self) -> np.ndarray:
         """x = [q, v, theta, w] (a copy)."""
-        return self._views[self._cur][5].copy()
+        return self._x.copy()
 
     def sample(self) -> tuple[list[float], list[float], list[float], list[float]]:
         """q, v, theta, w as lists of floats (the sensors' fast path)."""
         n = self.n
-        x = self._views[self._cur][5].tolist()
+        x = self._x.tolist()
         return x[:n], x[n:2 * n], x[2 * n:3 * n], x[3 * n:]
 
     # -- dynamics -------------------------------------------------------------------------------
     def derivative(self, x: np.ndarray, tau_m: np.ndarray) -> np.ndarray:
-        """x dot at ``x`` under motor torque ``tau_m`` (the model's equations, stage by stage)."""
+        """x dot at ``x`` under motor torque ``tau_m`` (the model's equations in numpy)."""
         n = self.n
         q, v, th, w = x[:n], x[n:2 * n], x[2 * n:3 * n], x[3 * n:]
         tau = self.K * (th - q) + self.D * (w - v)
@@ -101,52 +127,10 @@ class PinocchioEngine:
 
     def step(self, u: np.ndarray, period_s: float) -> None:
         """Integrate one period of ``period_s`` under the held motor torque ``u``."""
-        plan = self._plans.get(period_s)
-        if plan is None:
-            plan = self._plans[period_s] = self._plan(period_s / self.substeps)
-        views, aba, model, data = self._views, pin.aba, self._model, self._data
-        views[0][3][:] = u
-        views[1][3][:] = u
-        cur = self._cur
+        h = period_s / self.substeps
+        self._u[:] = u
+        aba, model, data, q, v, tau, buf, c = pin.aba, self._model, self._data, self._q_s, self._v_s, \
+            self._tau_s, self._buf, self._c
         for _ in range(self.substeps):
-            for p in plan:
-                q, v, s, _, _, _ = views[cur]
-                s[:] = aba(model, data, q, v, s)
-                z = self._z[cur]
-                cur ^= 1
-                np.dot(p, z, out=views[cur][4])
-        self._cur = cur
-
-    def _plan(self, h: float) -> tuple[np.ndarray, ...]:
-        """The four stage matrices P_i (13n x 14n) for the sub-step ``h``."""
-        n = self.n
-        K, J, D, B = self.K, self.J, self.D, self.B
-        U, X, XS, S, ACC = 0, n, 5 * n, 9 * n, 10 * n  # column offsets in z
-        rows = np.arange(n)
-        # the stage's slope k = [v_s, a, w_s, (u - K (th_s - q_s) - D (w_s - v_s) - B w_s) / J] = L z
-        L = np.zeros((4 * n, 14 * n))
-        L[rows, XS + n + rows] = 1.0
-        L[n + rows, S + rows] = 1.0
-        L[2 * n + rows, XS + 3 * n + rows] = 1.0
-        w_row = 3 * n + rows
-        L[w_row, U + rows] = 1.0 / J
-        L[w_row, XS + rows] = K / J
-        L[w_row, XS + 2 * n + rows] = -K / J
-        L[w_row, XS + n + rows] = D / J
-        L[w_row, XS + 3 * n + rows] = -(D + B) / J
-        torque = np.zeros((n, 4 * n))  # tau = K (theta - q) + D (w - v) of a state
-        torque[rows, rows], torque[rows, 2 * n + rows] = -K, K
-        torque[rows, n + rows], torque[rows, 3 * n + rows] = -D, D
-
-        def pick(offset: int) -> np.ndarray:
-            e = np.zeros((4 * n, 14 * n))
-            e[:, offset:offset + 4 * n] = np.eye(4 * n)
-            return e
-
-        plan = []
-        for i, (c, weight) in enumerate(_RK4):
-            x = pick(XS if i == 0 else X)  # in the first stage xs is x; later the x slot holds it
-            acc = (x if i == 0 else pick(ACC)) + weight * h * L
-            nxt = acc if c is None else x + c * h * L  # the last stage's sum is the next sub-step's x
-            plan.append(np.vstack([acc if c is None else x, nxt, torque @ nxt, acc]))
-        return tuple(plan)
+            for i in range(4):
+                stage(i, h, buf, aba(model, data, q, v, tau), c)

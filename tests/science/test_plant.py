@@ -131,7 +131,9 @@ def test_fused_rk4_equals_the_stage_by_stage_reference(request, name, damped):
         got.append(new.engine.state())
         want.append(ref.x)
     got, want = np.array(got), np.array(want)
-    # rtol 1e-9 of each quantity's size over the run (velocities cross zero: not of each sample)
+    # the compiled stages do the reference's operations in its order: bit for bit today; the
+    # contract is rtol 1e-9 of each quantity's size over the run (velocities cross zero)
+    assert np.array_equal(got, want)
     n = robot.n
     for block in range(4):
         g, w = got[:, block * n:(block + 1) * n], want[:, block * n:(block + 1) * n]
