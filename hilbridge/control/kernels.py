@@ -2,10 +2,11 @@
 
 Why compiled: every gain of the paper is diagonal, so all the step's arithmetic outside pinocchio
 is per joint, a few dozen elementwise operations on vectors of 2 or 7 entries. As numpy calls each
-costs its dispatch (about 0.3-1 µs here) and not its arithmetic: about 55 of them made two thirds
-of the step even after the mass matrix, np.diag and np.clip were gone (measured by
-``hilbridge.benchmarks.controller``; the figures are in docs/performance.md). Two compiled loops
-over the joints, one before and one after pinocchio's four calls, replace them.
+costs its dispatch (0.2-1 µs here, loaded) and not its arithmetic: about 55 of them were still
+more than half of the step once the mass matrix, np.diag and np.clip were gone; these two loops
+over the joints, one before and one after pinocchio's four calls, made the step 2-2.5 times
+faster again (measured stage by stage in one run, docs/performance.md; the step itself against
+pinocchio's floor: ``hilbridge.benchmarks.controller``).
 
 Both kernels are pure: fresh output arrays, inputs untouched. They do the IEEE operations of the
 numpy expressions they replace in the same order (numba without fastmath), so the step equals
