@@ -7,8 +7,8 @@
   ``advance()``, 2 joints, 1 ms, 2 RK4 sub-steps; ``engine``: which engine that is;
 - ``plant_step_us_pinocchio``, ``plant_step_us_mujoco`` (each with ``_p99``): the same per engine;
 - ``advance_us_pinocchio``, ``advance_us_mujoco``, ``sense_us``: the parts (medians);
-- ``aba_us``: one pinocchio ABA call from Python on the same arm, the physics floor (8 per period),
-  and ``plant_step_over_aba``, the default engine's step in ABA calls;
+- ``aba_us``: one pinocchio ABA call from Python on the same arm, the physics floor (8 per period;
+  timed in the same rounds), and ``plant_step_over_aba``, the default engine's step in ABA calls;
 - ``emulator_rtf``: real-time factor of the default engine, control period / ``plant_step_us``;
 - ``peer_mujoco``: ``ours_us`` (the pinocchio engine: our RK4 around pinocchio's ABA) and
   ``theirs_us`` (MuJoCo's RK4 on the same model) per period with the sensors, ``ratio`` =
@@ -19,8 +19,8 @@
   (max_dq_rad <= 1e-3 rad), the step in ABA calls (<= 33, the issue's 30 µs at its 0.9 µs ABA) and
   the peer ratio (>= 0.5: our engine within twice MuJoCo's time); ``passed``: all of them.
 
-Timing: each step is timed alone (``perf_counter``), the engines interleaved in rounds so that a
-load change on the shared machine hits both alike; medians and p99 over all rounds.
+Timing: each step is timed alone (``perf_counter``), the engines and the ABA interleaved in rounds
+so that a load change on the shared machine hits all alike; medians and p99 over all rounds.
 """
 
 from __future__ import annotations
@@ -70,11 +70,15 @@ def max_dq_rad(cfg: HilConfig, robot: RobotModel, cycles: int) -> float:
     return float(np.max(np.abs(a - b)))
 
 
-def _time_steps(plants: dict[str, FlexibleJointPlant], inputs: list[np.ndarray], period_s: float,
-                rounds: int) -> dict[str, dict[str, list[float]]]:
-    """Per engine, the times (s) of sense+advance, advance alone and sense alone, interleaved."""
+def _time_steps(plants: dict[str, FlexibleJointPlant], robot: RobotModel, inputs: list[np.ndarray],
+                period_s: float, rounds: int) -> dict[str, dict[str, list[float]]]:
+    """Per engine, the times (s) of sense+advance, advance alone and sense alone, and of one
+    pinocchio ABA call on the same arm (key ``aba``), interleaved round by round."""
     out: dict[str, dict[str, list[float]]] = {e: {"step": [], "advance": [], "sense": []} for e in plants}
-    clock = time.perf_counter
+    out["aba"] = {"call": []}
+    model, data = robot.true, robot.true.createData()
+    q, v, tau = np.full(robot.n, 0.5), np.full(robot.n, 0.1), np.ones(robot.n)
+    aba, clock = pin.aba, time.perf_counter
     for _ in range(rounds):
         for name, plant in plants.items():
             times = out[name]
@@ -90,18 +94,12 @@ def _time_steps(plants: dict[str, FlexibleJointPlant], inputs: list[np.ndarray],
                 t0 = clock()
                 plant.advance(u, period_s)
                 times["advance"].append(clock() - t0)
+        calls = out["aba"]["call"]
+        for _ in inputs:
+            t0 = clock()
+            aba(model, data, q, v, tau)
+            calls.append(clock() - t0)
     return out
-
-
-def _aba_us(robot: RobotModel, calls: int) -> float:
-    model, data = robot.true, robot.true.createData()
-    q, v, tau = np.full(robot.n, 0.5), np.full(robot.n, 0.1), np.ones(robot.n)
-    times = []
-    for _ in range(calls):
-        t0 = time.perf_counter()
-        pin.aba(model, data, q, v, tau)
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times) * 1e6)
 
 
 def _us(samples: list[float]) -> tuple[float, float]:
@@ -123,9 +121,9 @@ def measure(quick: bool = False) -> dict[str, Any]:
     hold = plants["pinocchio"].joint_torque()
     steps, rounds = (500, 4) if quick else (2000, 10)
     inputs = [hold + 5.0 * np.sin(2 * np.pi * 1.5 * k * period + np.arange(robot.n)) for k in range(steps)]
-    _time_steps(plants, inputs[:200], period, 1)  # warm-up
-    times = _time_steps(plants, inputs, period, rounds)
-    aba = _aba_us(robot, 2000 if quick else 10000)
+    _time_steps(plants, robot, inputs[:200], period, 1)  # warm-up
+    times = _time_steps(plants, robot, inputs, period, rounds)
+    aba = _us(times["aba"]["call"])[0]
 
     out: dict[str, Any] = {"engine": cfg.physics.engine, "n_joints": robot.n, "period_s": period,
                            "substeps": cfg.physics.substeps, "aba_us": aba}
