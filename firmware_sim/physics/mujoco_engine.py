@@ -139,11 +139,9 @@ class MujocoEngine:
         """x = [q, v, theta, w] (a copy)."""
         return np.concatenate([self._q, self._v, self._theta, self._w])
 
-    def sample(self) -> tuple[list[float], list[float], list[float], list[float]]:
-        """q, v, theta, w as lists of floats (the sensors' fast path)."""
-        n = self.n
-        pos, vel = self.data.qpos.tolist(), self.data.qvel.tolist()
-        return pos[:n], vel[:n], pos[n:], vel[n:]
+    def views(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """q, v, theta, w: views of MjData's qpos and qvel (read them, do not keep them)."""
+        return self._q, self._v, self._theta, self._w
 
     # -- dynamics -------------------------------------------------------------------------------
     def accelerations(self, tau_m: np.ndarray) -> np.ndarray:

@@ -93,10 +93,10 @@ class PinocchioEngine:
         """x = [q, v, theta, w] (a copy)."""
         return self._x.copy()
 
-    def sample(self) -> tuple[list[float], list[float], list[float], list[float]]:
-        """q, v, theta, w as lists of floats (the sensors' fast path)."""
+    def views(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """q, v, theta, w: views of the state that follow it (read them, do not keep them)."""
         n = self.n
-        x = self._x.tolist()
+        x = self._x
         return x[:n], x[n:2 * n], x[2 * n:3 * n], x[3 * n:]
 
     # -- dynamics -------------------------------------------------------------------------------

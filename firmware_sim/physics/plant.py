@@ -52,7 +52,7 @@ class Engine(Protocol):
 
     def state(self) -> np.ndarray: ...
 
-    def sample(self) -> tuple[list[float], list[float], list[float], list[float]]: ...
+    def views(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]: ...
 
     def step(self, u: np.ndarray, period_s: float) -> None: ...
 
@@ -96,12 +96,12 @@ class FlexibleJointPlant:
         self.J = robot.motor_inertia_kg_m2
         self.D = robot.damping_nm_s_per_rad
         self.B = robot.motor_friction_nm_s_per_rad
-        self._k, self._d = self.K.tolist(), self.D.tolist()
         self._damped = bool(np.any(self.D != 0.0))
         self.sensors = sensors
         self.time_s = 0.0
-        self._tau_m = [0.0] * robot.n  # the motor torque of the last period (the current sensor reads it)
+        self._tau_m = np.zeros(robot.n)  # the motor torque of the last period (the current sensor reads it)
         self.engine.set_state(np.zeros(4 * robot.n))
+        self._views = self.engine.views()  # live: q, v, theta, w of the engine's state
 
     # -- state ----------------------------------------------------------------------------------
     @property
@@ -115,13 +115,20 @@ class FlexibleJointPlant:
 
     def joint_torque(self) -> np.ndarray:
         """tau = K (theta - q) + D (w - v) in N m."""
-        q, v, th, w = self.engine.sample()
-        return np.array(self._torque(q, v, th, w))
+        q, v, th, w = self._views
+        if not self._damped:  # D (w - v) adds zeros: the same numbers, two numpy calls fewer
+            return self.K * (th - q)
+        return self.K * (th - q) + self.D * (w - v)
 
     def joint_torque_rate(self) -> np.ndarray:
         """d tau / dt (exact, from the state) in N m/s (the drive estimates this from samples)."""
-        q, v, th, w = self.engine.sample()
-        return np.array(self._torque_rate(v, w))
+        q, v, th, w = self._views
+        rate = self.K * (w - v)
+        if self._damped:  # D (w dot - v dot); tau_m only enters w dot and is left out, as before
+            n = self.n_joints
+            acc = self.engine.accelerations(np.zeros(n))
+            rate = rate + self.D * (acc[n:] - acc[:n])
+        return rate
 
     def reset_at_rest(self, q0: np.ndarray) -> None:
         """Put the arm at rest at q0 with the springs pre-loaded to hold it against gravity."""
@@ -129,7 +136,7 @@ class FlexibleJointPlant:
         n = self.n_joints
         g = self.engine.gravity(q0)
         self.engine.set_state(np.concatenate([q0, np.zeros(n), q0 + g / self.K, np.zeros(n)]))
-        self._tau_m = [0.0] * n
+        self._tau_m = np.zeros(n)
         self.time_s = 0.0
         if self.sensors is not None:
             self.sensors.reset(self.joint_torque_rate())
@@ -141,32 +148,19 @@ class FlexibleJointPlant:
         th_q, w = x[2 * n:3 * n] - x[:n], x[3 * n:]
         return float(self.engine.energy() + 0.5 * np.sum(self.J * w * w) + 0.5 * np.sum(self.K * th_q ** 2))
 
-    # -- the sensed quantities, on floats (see sensors.py for why) ---------------------------------
-    def _torque(self, q: list[float], v: list[float], th: list[float], w: list[float]) -> list[float]:
-        return [k * (b - a) + d * (y - x) for k, d, a, x, b, y in zip(self._k, self._d, q, v, th, w)]
-
-    def _torque_rate(self, v: list[float], w: list[float]) -> list[float]:
-        rate = [k * (y - x) for k, x, y in zip(self._k, v, w)]
-        if self._damped:  # D (w dot - v dot); tau_m only enters w dot and is left out, as before
-            n = self.n_joints
-            acc = self.engine.accelerations(np.zeros(n)).tolist()
-            rate = [r + d * (wd - vd) for r, d, vd, wd in zip(rate, self._d, acc[:n], acc[n:])]
-        return rate
-
     # -- PlantPort ------------------------------------------------------------------------------
     def advance(self, motor_torque_nm: np.ndarray, period_s: float) -> None:
         """Integrate one control period with the motor torque held constant (zero-order hold)."""
         u = np.asarray(motor_torque_nm, dtype=float)
         self.engine.step(u, period_s)
-        self._tau_m = u.tolist()
+        self._tau_m = u.copy()
         self.time_s += period_s
 
     def sense(self) -> DriveMeasurements:
         """The drives' sensors sampled now (the sensor models of ``sensors``; exact without)."""
-        q, v, th, w = self.engine.sample()
-        tau = self._torque(q, v, th, w)
+        q, _, th, _ = self._views
+        tau = self.joint_torque()
         if self.sensors is None:
-            return DriveMeasurements(link_position_rad=np.array(q), motor_position_rad=np.array(th),
-                                     joint_torque_nm=np.array(tau),
-                                     joint_torque_rate_nm_per_s=np.array(self._torque_rate(v, w)))
+            return DriveMeasurements(link_position_rad=q.copy(), motor_position_rad=th.copy(), joint_torque_nm=tau,
+                                     joint_torque_rate_nm_per_s=self.joint_torque_rate())
         return self.sensors.sample(q, th, tau, self._tau_m)

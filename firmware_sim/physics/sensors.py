@@ -8,22 +8,32 @@ The torque rate is what a drive computes: the backward difference of its own tor
 the control period, through a first-order low-pass (cut-off ``torque_rate_filter_hz``); with
 ``torque_rate_filter_hz`` very high and no noise it approaches the exact rate one period late.
 
-Why plain floats: with a handful of joints numpy's per-call cost is most of the work (a
-``np.round`` of two elements costs as much as a pinocchio ABA), so the arithmetic runs on Python
-floats, in the same IEEE operations in the same order as the array formulas (the results are the
-same numbers), and the noise of all noisy sensors is drawn in one call: the same standard normal
-draws in the same order as one ``normal(0, std, n)`` per sensor, link, motor, torque.
+Why compiled: with a handful of joints numpy's per-call cost was all of the work (a ``np.round``
+of two elements costs as much as a pinocchio ABA; about 20 calls per sample). One compiled loop
+(``_read``, numba) does the sample's arithmetic in the IEEE operations and the order of the array
+formulas, ``np.rint`` being numpy's ``np.round``, so the readings are the same numbers (tested
+against the former sensors, tests/science/plant_reference.py). Measured in one run (2 joints): 30
+µs a sample with numpy, 12.5 on Python floats, 7.8 compiled; 7 joints 60, 36 and ~10.
+The noise is drawn ahead in blocks (``_Draws``): the same standard normal draws in the same order
+as one ``normal(0, std, n)`` call per noisy sensor and sample (numpy's normal is 0 + std z).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 
 import numpy as np
+from numba import njit
+from numpy.typing import ArrayLike
 
 from hilbridge.config import SensorsConfig
 from hilbridge.signals import DriveMeasurements
+
+# Rows of the constants of ``_read``: link encoder, motor encoder, torque sensor as (offset,
+# noise std, resolution), then (k_t, current noise std, filter alpha), then (period_s, 0, 0).
+_CURRENT, _PERIOD = 3, 4
+# Rows of the filter state: the torque rate, the last torque sample.
+_RATE, _LAST = 0, 1
 
 
 def quantize(x: np.ndarray, resolution: float) -> np.ndarray:
@@ -33,37 +43,57 @@ def quantize(x: np.ndarray, resolution: float) -> np.ndarray:
     return np.round(x / resolution) * resolution
 
 
-def _read(values: list[float], offsets: list[float], stds: list[float], noise: list[float],
-          resolutions: list[float]) -> list[float]:
-    # quantize(x + offset + std z, resolution) elementwise: round() is round-half-even like
-    # np.round, and int * float is the float product (the ints of round() are exact), so these are
-    # the numbers of the array formula; a NaN or inf goes through numpy and stays one
-    try:
-        return [round((x + o + s * z) / r) * r if r > 0.0 else x + o + s * z
-                for x, o, s, z, r in zip(values, offsets, stds, noise, resolutions)]
-    except (ValueError, OverflowError):
-        raw = np.asarray(values) + np.asarray(offsets) + np.asarray(stds) * np.asarray(noise)
-        res = np.asarray(resolutions)
-        return np.where(res > 0.0, np.round(raw / np.where(res > 0.0, res, 1.0)) * res, raw).tolist()
+@njit("float64[:, ::1](float64[::1], float64[::1], float64[::1], float64[::1], float64[:, ::1], float64[::1], "
+      "int64, float64[::1], int64, float64[:, ::1], boolean, boolean)", cache=True)
+def _read(q, theta, tau, tau_m, c, noise, i0, current_noise, ci0, filt, have_last,
+          with_current):  # pragma: no cover - compiled (numba); tested through DriveSensors
+    """Rows: link position, motor position, joint torque, torque rate, motor current (row 4 only
+    ``with_current``). Noise from ``noise[i0:]``, link then motor then torque, noisy sensors
+    only; the current's from ``current_noise[ci0:]``. Updates the filter state ``filt``."""
+    n = q.shape[0]
+    out = np.empty((5, n))
+    k = i0
+    for ch in range(3):
+        src = q if ch == 0 else (theta if ch == 1 else tau)
+        offset, std, resolution = c[ch, 0], c[ch, 1], c[ch, 2]
+        for j in range(n):
+            if std > 0.0:
+                x = src[j] + offset + std * noise[k]
+                k += 1
+            else:
+                x = src[j] + offset + 0.0
+            out[ch, j] = np.rint(x / resolution) * resolution if resolution > 0.0 else x
+    alpha, period = c[_CURRENT, 2], c[_PERIOD, 0]
+    for j in range(n):
+        if have_last:
+            filt[0, j] = filt[0, j] + alpha * ((out[2, j] - filt[1, j]) / period - filt[0, j])
+        filt[1, j] = out[2, j]
+        out[3, j] = filt[0, j]
+    if with_current:
+        kt, std = c[_CURRENT, 0], c[_CURRENT, 1]
+        for j in range(n):
+            out[4, j] = tau_m[j] / kt + std * current_noise[ci0 + j] if std > 0.0 else tau_m[j] / kt
+    return out
 
 
 class _Draws:
-    """A generator's standard normal draws, drawn ahead in blocks: one numpy call per
-    ``block`` draws instead of one per sample (a call costs as much as the rest of a sample);
-    the draws and their order are those of one ``standard_normal(k)`` call per sample."""
+    """A generator's standard normal draws, drawn ahead in blocks of ``block``: one numpy call
+    per block instead of one per sample; the draws and their order are those of one
+    ``standard_normal(k)`` call per sample."""
 
-    def __init__(self, rng: np.random.Generator, block: int = 1024):
+    def __init__(self, rng: np.random.Generator, block: int = 4096):
         self._rng, self._block = rng, block
-        self._ahead: list[float] = []
+        self.ahead = np.zeros(0)
         self._next = 0
 
-    def take(self, k: int) -> list[float]:
+    def take(self, k: int) -> int:
+        """Where the next ``k`` draws start in ``ahead``."""
         i = self._next
-        if i + k > len(self._ahead):
-            self._ahead = self._ahead[i:] + self._rng.standard_normal(max(k, self._block)).tolist()
+        if i + k > len(self.ahead):
+            self.ahead = np.concatenate([self.ahead[i:], self._rng.standard_normal(max(k, self._block))])
             i = 0
         self._next = i + k
-        return self._ahead[i:i + k]
+        return i
 
 
 class DriveSensors:
@@ -74,64 +104,36 @@ class DriveSensors:
         self.n = n
         self.period_s = period_s
         c = cfg
-        # per element of [q, theta, tau] (3n): offset, noise std, resolution
         channels = ((c.link_encoder_offset_rad, c.link_encoder_noise_rad, c.link_encoder_resolution_rad),
                     (c.motor_encoder_offset_rad, c.motor_encoder_noise_rad, c.motor_encoder_resolution_rad),
                     (c.torque_offset_nm, c.torque_noise_nm, c.torque_resolution_nm))
-        self._offsets = [o for o, _, _ in channels for _ in range(n)]
-        self._stds = [s for _, s, _ in channels for _ in range(n)]
-        self._resolutions = [r for _, _, r in channels for _ in range(n)]
-        self._noisy = tuple(s > 0.0 for _, s, _ in channels)
-        self._draws = n * sum(self._noisy)
-        self._quiet = [0.0] * n  # the 'noise' of a channel without noise (adds 0.0, as before)
-        self._alpha = 1.0 - math.exp(-2.0 * math.pi * cfg.torque_rate_filter_hz * period_s)
+        alpha = 1.0 - math.exp(-2.0 * math.pi * cfg.torque_rate_filter_hz * period_s)
+        self._c = np.array([*channels, (c.motor_torque_constant_nm_per_a, c.motor_current_noise_a, alpha),
+                            (period_s, 0.0, 0.0)], dtype=float)
+        self._draws = n * sum(1 for _, std, _ in channels if std > 0.0)
+        self._current_draws = n if c.motor_current_noise_a > 0.0 else 0
+        self._no_current = np.zeros(n)
         self.reset(np.zeros(n))
 
-    def reset(self, joint_torque_rate_nm_per_s: Sequence[float] | np.ndarray) -> None:
+    def reset(self, joint_torque_rate_nm_per_s: ArrayLike) -> None:
         """Restart the noise streams; the torque-rate filter starts at the given rate (N m/s)."""
         self._rng = _Draws(np.random.default_rng(self.cfg.seed))
         self._current_rng = _Draws(np.random.default_rng([self.cfg.seed, 0x6078]))
-        self._last_tau: list[float] | None = None
-        self._rate = [float(r) for r in joint_torque_rate_nm_per_s]
+        self._filter = np.zeros((2, self.n))
+        self._filter[_RATE] = joint_torque_rate_nm_per_s
+        self._have_last = False
 
-    def _noise(self) -> list[float]:
-        """3n standard normal draws or zeros, link, motor, torque: the draws of the former one
-        call per noisy sensor, in its order (numpy's normal(0, s, n) is 0 + s z of these)."""
-        n = self.n
-        if not self._draws:
-            return self._quiet * 3
-        z = self._rng.take(self._draws)
-        if self._draws == 3 * n:
-            return z
-        out: list[float] = []
-        for noisy in self._noisy:
-            if noisy:
-                out += z[:n]
-                z = z[n:]
-            else:
-                out += self._quiet
-        return out
-
-    def sample(self, q: Sequence[float], theta: Sequence[float], tau: Sequence[float],
-               motor_torque_nm: Sequence[float] | None = None) -> DriveMeasurements:
+    def sample(self, q: ArrayLike, theta: ArrayLike, tau: ArrayLike,
+               motor_torque_nm: ArrayLike | None = None) -> DriveMeasurements:
         """The sensors now: link and motor positions (rad), joint torque (N m) and the motor torque
         applied over the period that ends now (N m, link side; None: no current measured)."""
-        n = self.n
-        read = _read([*q, *theta, *tau], self._offsets, self._stds, self._noise(), self._resolutions)
-        t = read[2 * n:]
-        if self._last_tau is not None:
-            a, p = self._alpha, self.period_s
-            self._rate = [r + a * ((ti - li) / p - r) for r, ti, li in zip(self._rate, t, self._last_tau)]
-        self._last_tau = t
-        read += self._rate
-        if motor_torque_nm is not None:
-            kt, std = self.cfg.motor_torque_constant_nm_per_a, self.cfg.motor_current_noise_a
-            if std > 0.0:
-                read += [u / kt + std * e for u, e in zip(motor_torque_nm, self._current_rng.take(n))]
-            else:
-                read += [u / kt for u in motor_torque_nm]
-        # one array, one row per signal: one numpy call instead of one per signal
-        rows = np.array(read).reshape(-1, n)
+        i0 = self._rng.take(self._draws)
+        with_current = motor_torque_nm is not None
+        ci0 = self._current_rng.take(self._current_draws) if with_current else 0
+        u = motor_torque_nm if motor_torque_nm is not None else self._no_current
+        f64 = np.ascontiguousarray  # the same array when it is one already (the plant's)
+        rows = _read(f64(q, dtype=float), f64(theta, dtype=float), f64(tau, dtype=float), f64(u, dtype=float), self._c, self._rng.ahead, i0, self._current_rng.ahead, ci0, self._filter,
+                     self._have_last, with_current)
+        self._have_last = True
         return DriveMeasurements(link_position_rad=rows[0], motor_position_rad=rows[1], joint_torque_nm=rows[2],
-                                 joint_torque_rate_nm_per_s=rows[3],
-                                 motor_current_a=rows[4] if motor_torque_nm is not None else None)
+                                 joint_torque_rate_nm_per_s=rows[3], motor_current_a=rows[4] if with_current else None)
