@@ -5,9 +5,10 @@ one ABA (pinocchio, C++) and, around it, a few dozen elementwise operations on v
 7 entries (the state update, the joint torque, the motor acceleration, the RK4 sum): as numpy
 calls about 15 per stage, each about as expensive as the ABA itself, 8 stages per 1 ms period.
 Here the elementwise part is one compiled loop over the joints per stage (``stage``), so a stage
-is two calls: ``aba`` and ``stage``. Measured in one run (2 joints): the stage-by-stage numpy
-form 129 µs per period, the same with all the linear part of a stage as one matrix product (three
-calls per stage) 40 µs, this 23 µs; MuJoCo's RK4 on the same model 26 µs.
+is two calls: ``aba`` and ``stage``. Measured in one run (2 joints, a loaded machine, so ratios):
+the stage-by-stage numpy form 218 µs per period, the linear part of each stage as one matrix
+product (three calls per stage) 71 µs, this 39 µs, MuJoCo's RK4 on the same model 41 µs; 7 joints
+150, 79, 50 and 53 µs.
 
 The kernel does the IEEE operations of the numpy form in the same order (numba without fastmath,
 no contraction into fused multiply-adds), so the state equals it bit for bit (tested against the

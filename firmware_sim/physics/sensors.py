@@ -12,8 +12,9 @@ Why compiled: with a handful of joints numpy's per-call cost was all of the work
 of two elements costs as much as a pinocchio ABA; about 20 calls per sample). One compiled loop
 (``_read``, numba) does the sample's arithmetic in the IEEE operations and the order of the array
 formulas, ``np.rint`` being numpy's ``np.round``, so the readings are the same numbers (tested
-against the former sensors, tests/science/plant_reference.py). Measured in one run (2 joints): 30
-µs a sample with numpy, 12.5 on Python floats, 7.8 compiled; 7 joints 60, 36 and ~10.
+against the former sensors, tests/science/plant_reference.py). Measured against the numpy form in
+one run each (a loaded machine, so ratios): 4.1x faster with 2 joints (57 -> 14 µs), 4.1x with 7
+(31 -> 7.6 µs); the same arithmetic on Python floats was only 2.4x (30 -> 12.5 µs).
 The noise is drawn ahead in blocks (``_Draws``): the same standard normal draws in the same order
 as one ``normal(0, std, n)`` call per noisy sensor and sample (numpy's normal is 0 + std z).
 """
