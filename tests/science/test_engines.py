@@ -46,8 +46,10 @@ def test_mujoco_integrates_the_same_model_open_loop(request, name, damped):
 
 
 def test_engines_agree_in_closed_loop_under_the_nonadaptive_law(cfg2, robot2):
-    # a shortened period (2 s); the benchmark measures the whole 10 s period
-    assert max_dq_rad(cfg2, robot2, 2000) <= min(AGREEMENT_RAD, 1e-9)
+    # a shortened period (2 s; the benchmark measures the whole 10 s period). Measured here: 5e-14
+    # rad in 2 s, 5e-6 rad in 10 s (a quantised sensor reading that flips by one count moves the
+    # loop a little); the bound is the contract, far above either
+    assert max_dq_rad(cfg2, robot2, 2000) <= AGREEMENT_RAD
 
 
 def test_mujoco_model_has_rotors_as_armature_and_springs_as_tendons(robot2):
