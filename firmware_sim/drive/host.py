@@ -1,8 +1,11 @@
 """The I/O edge of the emulated drives: one python-can bus, all joints' nodes, one plant.
 
-Frames arrive through a ``can.Notifier`` (python-can's receive thread) and are routed to the
-``DriveNode``s; a small timer thread drives heartbeats and timeouts. A malformed, foreign or
-unroutable frame is counted and logged, never raised: a drive must not die of its bus.
+Frames arrive on the host's receive thread, which calls ``bus.recv`` itself and routes each frame
+to the ``DriveNode``s (no ``can.Notifier`` in between: its lock and listener dispatch cost more
+than the routing, once per frame); a small timer thread drives heartbeats and timeouts. A
+malformed, foreign or unroutable frame is counted and logged, never raised: a drive must not
+die of its bus. On python-can's ``udp_multicast`` the copies of the host's own frames come back
+to it and are dropped unseen (:mod:`hilbridge.protocol.own_echo`).
 
 Time: every timestamp the nodes get is ``time_fn()`` (default ``time.monotonic``). With
 ``tick_s=None`` there is no timer thread (and, in realtime, no plant thread): the caller runs the
@@ -50,6 +53,8 @@ from .sample import JointSample, joint_samples
 #: COB-ID function codes whose node id is the low 7 bits (EMCY, SDO server -> client, heartbeat)
 _NODE_TX_FUNCTIONS = (0x080, 0x580, 0x700)
 _TPDO_COMM = (0x1800, 0x1801, 0x1802, 0x1803)
+#: receive timeout (s): bounds how long ``stop`` waits for the receive thread
+_RX_TIMEOUT_S = 0.05
 
 
 class PlantPort(Protocol):
@@ -75,17 +80,6 @@ class HostCounters:
     plant_errors: int = 0
     overruns: int = 0
     errors: deque = field(default_factory=lambda: deque(maxlen=100))
-
-
-class _Listener(can.Listener):
-    def __init__(self, host: DriveHost):
-        self._host = host
-
-    def on_message_received(self, msg: can.Message) -> None:
-        self._host._on_message(msg)
-
-    def on_error(self, exc: Exception) -> None:
-        self._host._error(f"receive error: {exc!r}")
 
 
 class DriveHost:
@@ -139,7 +133,7 @@ class DriveHost:
         self._stop = threading.Event()
         self._wake = threading.Event()  # the timer thread: a delayed frame was held, or stop
         self._threads: list[threading.Thread] = []
-        self._notifier: can.Notifier | None = None
+        self._rx: threading.Thread | None = None
         # realtime plant steps at t0 + k * period_s (time_fn), counted, not summed: no drift
         self._plant_t0_s: float | None = None
         self._plant_k = 0
@@ -150,7 +144,7 @@ class DriveHost:
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> DriveHost:
         """Boot every node (boot-up messages), start receiving and the timer (and plant) thread."""
-        if self._notifier is not None:
+        if self._rx is not None:
             raise StateError("DriveHost already started")
         self._stop.clear()
         now = self.time_fn()
@@ -159,7 +153,8 @@ class DriveHost:
                 self._send(node.boot(now), now)
         if self.clock == "realtime":
             self._plant_t0_s, self._plant_k = now, 0
-        self._notifier = can.Notifier(self.bus, [_Listener(self)], timeout=0.05)
+        self._rx = threading.Thread(target=self._rx_loop, name="drive-rx", daemon=True)
+        self._rx.start()
         if self.tick_s is not None:
             self._spawn(self._tick_loop, "drive-tick")
             if self.clock == "realtime":
@@ -171,9 +166,9 @@ class DriveHost:
         a delay are discarded (the drives went away)."""
         self._stop.set()
         self._wake.set()
-        if self._notifier is not None:
-            self._notifier.stop(timeout=1.0)
-            self._notifier = None
+        if self._rx is not None:
+            self._rx.join(timeout=2.0)
+            self._rx = None
         for t in self._threads:
             t.join(timeout=2.0)
         self._threads.clear()
@@ -256,44 +251,51 @@ class DriveHost:
                 self._error(f"send {f} failed: {err}")
 
     def _on_message(self, msg: can.Message) -> None:
-        echo = self.own_echo
-        if echo is not None and not msg.is_extended_id:
-            with self._lock:  # the senders register their frames under it
-                if echo.take(msg.arbitration_id, bytes(msg.data)):
+        # One lock per frame, taken once: the copies of our own frames (registered by the senders
+        # under it), the counters and the nodes. SYNC, the frame of every cycle, is recognised
+        # on the message itself, before any Frame is made.
+        with self._lock:
+            echo = self.own_echo
+            cob = msg.arbitration_id
+            if echo is not None and not msg.is_extended_id and echo.take(cob, msg.data):
+                return
+            self.counters.frames_in += 1
+            if cob == COB_SYNC and not (msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame):
+                if len(msg.data) > 1:
+                    self.counters.malformed += 1
+                    self.log.info("ignored SYNC with %d bytes", len(msg.data))
                     return
-        self.counters.frames_in += 1
-        try:
-            frame = from_message(msg)
-        except ProtocolError as err:
-            self.counters.malformed += 1
-            self.log.info("ignored frame: %s", err)
+                try:
+                    self._sync(self.time_fn())
+                except Exception as err:  # noqa: BLE001 - the receive thread must survive any bug
+                    self._error(f"SYNC raised {err!r}")
+                return
+            try:
+                frame = from_message(msg)
+            except ProtocolError as err:
+                self.counters.malformed += 1
+                self.log.info("ignored frame: %s", err)
+                return
+            try:
+                self._route(frame, self.time_fn())
+            except Exception as err:  # noqa: BLE001 - the receive thread must survive any bug
+                self._error(f"frame {frame} raised {err!r}")
+
+    def _route(self, frame: Frame, now: float) -> None:
+        takers = [n for n in self.nodes.values() if n.listens_to(frame.cob_id)]
+        if not takers:
+            self.counters.foreign += 1
+            self.log.debug("foreign frame %s", frame)
             return
-        now = self.time_fn()
-        try:
-            with self._lock:
-                if frame.cob_id == COB_SYNC:
-                    if len(frame.data) > 1:
-                        self.counters.malformed += 1
-                        self.log.info("ignored SYNC with %d bytes", len(frame.data))
-                        return
-                    self._sync(now)
-                    return
-                takers = [n for n in self.nodes.values() if n.listens_to(frame.cob_id)]
-                if not takers:
-                    self.counters.foreign += 1
-                    self.log.debug("foreign frame %s", frame)
-                    return
-                bad = False
-                hears = self.faults.hears
-                for node in takers:
-                    if not hears(node.node_id):  # silenced: unplugged from the bus
-                        continue
-                    before = node.counters.malformed
-                    self._send(node.handle(frame, now), now)
-                    bad |= node.counters.malformed != before
-                self.counters.malformed += bad  # once per frame, however many nodes saw it
-        except Exception as err:  # noqa: BLE001 - the receive thread must survive any bug
-            self._error(f"frame {frame} raised {err!r}")
+        bad = False
+        hears = self.faults.hears
+        for node in takers:
+            if not hears(node.node_id):  # silenced: unplugged from the bus
+                continue
+            before = node.counters.malformed
+            self._send(node.handle(frame, now), now)
+            bad |= node.counters.malformed != before
+        self.counters.malformed += bad  # once per frame, however many nodes saw it
 
     def _sync(self, now: float) -> None:
         self.counters.syncs += 1
@@ -326,6 +328,18 @@ class DriveHost:
             self._tau = tau
 
     # ------------------------------------------------------------------ threads
+    def _rx_loop(self) -> None:
+        recv, handle, stopped = self.bus.recv, self._on_message, self._stop.is_set
+        while not stopped():
+            try:
+                msg = recv(_RX_TIMEOUT_S)
+            except Exception as err:  # noqa: BLE001 - the drives outlive a bus error
+                self._error(f"receive error: {err!r}")
+                self._stop.wait(_RX_TIMEOUT_S)  # a bus that stays broken must not spin a core
+                continue
+            if msg is not None:
+                handle(msg)
+
     def _tick_loop(self) -> None:
         assert self.tick_s is not None
         next_tick_s = self.time_fn() + self.tick_s

@@ -285,7 +285,7 @@ class Network:
         msg.is_rx = True  # so the recording marks it received (R), whatever the backend said
         with self._lock:
             echo = self.own_echo
-            if echo is not None and not msg.is_extended_id and echo.take(msg.arbitration_id, bytes(msg.data)):
+            if echo is not None and not msg.is_extended_id and echo.take(msg.arbitration_id, msg.data):
                 return
             if self.recorder is not None:
                 self.recorder.write(msg)

@@ -50,8 +50,10 @@ class OwnEcho:
         """A frame is about to be sent (call it before ``bus.send``: the copy may come back at once)."""
         self._pending.append((cob_id, data))
 
-    def take(self, cob_id: int, data: bytes) -> bool:
-        """Whether this received frame is the copy of one we sent; if so it is consumed."""
+    def take(self, cob_id: int, data: bytes | bytearray) -> bool:
+        """Whether this received frame is the copy of one we sent; if so it is consumed.
+
+        ``data`` may be python-can's ``bytearray`` as it is (equal bytes compare equal)."""
         pending = self._pending
         if not pending:
             return False
