@@ -29,7 +29,7 @@ from hilbridge.model.robot import RobotModel
 # Rows of the joint constants: K, D, B, J.
 
 
-@njit("void(int64, float64, float64[::1], float64[::1], float64[:, ::1])", cache=True)
+@njit("void(int64, float64, float64[::1], float64[::1], float64[:, ::1])", cache=True, error_model="numpy")
 def stage(i, h, buf, a, c):  # pragma: no cover - compiled (numba); tested through the engine
     """RK4 stage ``i`` (0..3) of the sub-step ``h`` (s), given the ABA's link acceleration ``a``
     at the stage's state: its slope k_i into the sum, and the next stage's state and joint torque

@@ -44,15 +44,16 @@ def quantize(x: np.ndarray, resolution: float) -> np.ndarray:
     return np.round(x / resolution) * resolution
 
 
-@njit("float64[:, ::1](float64[::1], float64[::1], float64[::1], float64[::1], float64[:, ::1], float64[::1], "
-      "int64, float64[::1], int64, float64[:, ::1], boolean, boolean)", cache=True)
-def _read(q, theta, tau, tau_m, c, noise, i0, current_noise, ci0, filt, have_last,
-          with_current):  # pragma: no cover - compiled (numba); tested through DriveSensors
-    """Rows: link position, motor position, joint torque, torque rate, motor current (row 4 only
-    ``with_current``). Noise from ``noise[i0:]``, link then motor then torque, noisy sensors
-    only; the current's from ``current_noise[ci0:]``. Updates the filter state ``filt``."""
+@njit("void(float64[::1], float64[::1], float64[::1], float64[::1], float64[:, ::1], float64[::1], int64, "
+      "float64[::1], int64, float64[:, ::1], boolean, boolean, float64[:, ::1])", cache=True, error_model="numpy")
+def _read(q, theta, tau, tau_m, c, noise, i0, current_noise, ci0, filt, have_last, with_current,
+          out):  # pragma: no cover - compiled (numba); tested through DriveSensors
+    """Into the rows of ``out``: link position, motor position, joint torque, torque rate, motor
+    current (row 4 only ``with_current``). Noise from ``noise[i0:]``, link then motor then
+    torque, noisy sensors only; the current's from ``current_noise[ci0:]``. Updates the filter
+    state ``filt``. (The caller allocates ``out``: a kernel that returns a new array pays for
+    boxing it; numpy's error model: a division by zero is inf, as in numpy.)"""
     n = q.shape[0]
-    out = np.empty((5, n))
     k = i0
     for ch in range(3):
         src = q if ch == 0 else (theta if ch == 1 else tau)
@@ -74,7 +75,6 @@ def _read(q, theta, tau, tau_m, c, noise, i0, current_noise, ci0, filt, have_las
         kt, std = c[_CURRENT, 0], c[_CURRENT, 1]
         for j in range(n):
             out[4, j] = tau_m[j] / kt + std * current_noise[ci0 + j] if std > 0.0 else tau_m[j] / kt
-    return out
 
 
 class _Draws:
@@ -133,8 +133,9 @@ class DriveSensors:
         ci0 = self._current_rng.take(self._current_draws) if with_current else 0
         u = motor_torque_nm if motor_torque_nm is not None else self._no_current
         f64 = np.ascontiguousarray  # the same array when it is one already (the plant's)
-        rows = _read(f64(q, dtype=float), f64(theta, dtype=float), f64(tau, dtype=float), f64(u, dtype=float), self._c, self._rng.ahead, i0, self._current_rng.ahead, ci0, self._filter,
-                     self._have_last, with_current)
+        rows = np.empty((5, self.n))
+        _read(f64(q, dtype=float), f64(theta, dtype=float), f64(tau, dtype=float), f64(u, dtype=float), self._c,
+              self._rng.ahead, i0, self._current_rng.ahead, ci0, self._filter, self._have_last, with_current, rows)
         self._have_last = True
         return DriveMeasurements(link_position_rad=rows[0], motor_position_rad=rows[1], joint_torque_nm=rows[2],
                                  joint_torque_rate_nm_per_s=rows[3], motor_current_a=rows[4] if with_current else None)
