@@ -151,3 +151,22 @@ def test_firmware_sim_in_its_own_process_counts_no_frame_of_its_own(group_port, 
     assert final and ", foreign 0," in final[-1], err.read_text()
     syncs = int(final[-1].split("syncs ")[1].split(",")[0])
     assert syncs >= CYCLES
+
+
+def test_canopen_package_as_the_master_runs_the_law_against_the_drives(group_port):
+    """The peer master of hilbridge.benchmarks.canopen_peer (RemoteNode from our EDS, PDOs read,
+    configured and saved by SDO, SYNC, callbacks, RPDOs) closes the loop: no stale cycle."""
+    from hilbridge.benchmarks.canopen_peer import run_theirs
+
+    cfg = load_config()
+    drive_bus = _bus(group_port)
+    try:
+        host = DriveHost(drive_bus, build_plant(cfg), cfg.node_ids, cfg.control.period_s)
+        with host:
+            out = run_theirs(*group_port, cycles=50, warmup=10)
+            _settle(host)
+        assert out["stale"] == 0 and out["cycles"] == 50
+        assert host.counters.foreign == 0 and host.counters.malformed == 0
+        assert all(n.counters.rpdos_received >= 60 for n in host.nodes.values())
+    finally:
+        drive_bus.shutdown()
