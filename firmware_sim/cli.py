@@ -17,6 +17,7 @@ import time
 
 import can
 
+from hilbridge import rt
 from hilbridge.busopen import OneLineErrorParser, add_bus_arguments, open_bus, settings_from_namespace
 from hilbridge.errors import HilbridgeError
 
@@ -50,6 +51,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration-s", type=float, default=0.0, help="stop after this many seconds (0: run until stopped)")
     p.add_argument("--status-s", type=float, default=5.0, help="print counters every this many seconds (0: never)")
     p.add_argument("--ready-file", help="write this file once the drives are on the bus (for scripts)")
+    rt.add_realtime_arguments(p)  # give the master the other CPU (hilbridge run --cpu)
     add_bus_arguments(p)
     return p
 
@@ -69,6 +71,8 @@ def _run(args: argparse.Namespace) -> int:
     from hilbridge.trajectory import make_trajectory
     from hilbridge.model import build_robot
 
+    # before any thread starts (the bus's, the host's): threads inherit the policy and the CPU
+    applied = rt.setup_process(rt.settings_from_args(args), who="firmware-sim")
     cfg = load_config(args.config)
     settings = settings_from_namespace(args, cfg.bus, source=cfg.source_path)
     robot = build_robot(cfg)
@@ -96,7 +100,8 @@ def _run(args: argparse.Namespace) -> int:
                         reset_plant=lambda: plant.reset_at_rest(start))
         with host:
             print(f"firmware-sim: {len(cfg.node_ids)} drives (nodes {list(cfg.node_ids)}) of {cfg.robot.name} on "
-                  f"{settings.describe()}, {clock} clock, period {cfg.control.period_s * 1e3:g} ms",
+                  f"{settings.describe()}, {clock} clock, period {cfg.control.period_s * 1e3:g} ms"
+                  + (f" ({', '.join(applied)})" if applied else ""),
                   file=sys.stderr, flush=True)
             if args.ready_file:
                 with open(args.ready_file, "w") as f:

@@ -21,6 +21,7 @@ import os
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import can
 
@@ -59,21 +60,46 @@ def master_config(cfg: HilConfig) -> MasterConfig:
                           consumer_time_s=max(4 * b.heartbeat_period_s, 0.2))
     mode = ClockMode.LOCKSTEP if b.clock == "lockstep" else ClockMode.REALTIME
     return MasterConfig(bringup=bring, period_s=cfg.control.period_s, mode=mode,
-                        deadline_s=b.tpdo_deadline_s if mode == ClockMode.LOCKSTEP else None,
-                        max_consecutive_misses=b.max_consecutive_misses, pdo_layout=cfg.pdo_layout())
+                        deadline_s=b.tpdo_deadline_s if mode == ClockMode.LOCKSTEP else b.realtime_deadline_s,
+                        max_consecutive_misses=b.max_consecutive_misses, max_stale_s=b.max_stale_s,
+                        spin_s=b.spin_s, pdo_layout=cfg.pdo_layout())
 
 
 class BusLink:
-    """The controller's DriveLink over CANopen: ``sample`` = SYNC + TPDOs, ``command`` = RPDOs."""
+    """The controller's DriveLink over CANopen: ``sample`` = SYNC + TPDOs, ``command`` = RPDOs.
+
+    After each ``sample``: ``stale`` (a joint's TPDOs missing: the runner holds the last command)
+    and ``skipped`` (realtime: ticks skipped before this SYNC, a stall of the master; the
+    runner moves the trajectory on by as many cycles, recorded as missed).
+    """
+
+    #: timing rows beyond the run's cycles (the shutdown's cycles, a hold at the end)
+    TIMING_MARGIN = 16
 
     def __init__(self, master: Master, transport: str):
         self.master = master
         self.transport = transport
         self.stale = False
+        self.skipped = 0
+        self.realtime = master.config.mode == ClockMode.REALTIME
+
+    def prepare(self, cycles: int) -> None:
+        """Before the first SYNC: the timing rows of ``cycles`` cycles, the cycle's code paths run
+        once on dummy data (the compiled codecs), and the receive thread paused now rather than
+        in the first cycle (pausing waits up to one receive timeout, 50 ms)."""
+        cycle = self.master.cycle
+        cycle.start_timing(cycles + self.TIMING_MARGIN)
+        layout = cycle.layout
+        n = layout.n_joints
+        if layout.encode_values is not None and layout.decode_slots is not None:
+            layout.encode_values([0.0] * n, [0] * n)
+            layout.decode_slots([None] * len(layout.tpdos))
+        self.master.enter_cyclic()
 
     def sample(self) -> DriveMeasurements:
         s = self.master.sync_and_collect()
         self.stale = not s.complete
+        self.skipped = s.ticks_skipped
         if self.stale:
             self.master.cycle.raise_if_missing(s)
         return s.measurements  # stale joints are NaN; the runner skips the sample (never reused)
@@ -84,9 +110,17 @@ class BusLink:
     def stats(self) -> dict:
         n = self.master.network.counters
         c = self.master.cycle.counters
-        return {"frames": int(n.sent + n.received), "deadline_misses": int(c.missing_tpdos + c.late_tpdos),
-                "late_syncs": int(c.late_syncs), "saturated_commands": int(c.saturated_commands),
-                "foreign_frames": int(n.foreign), "unrouted_frames": int(n.unrouted)}
+        out: dict[str, Any] = {
+            "frames": int(n.sent + n.received), "deadline_misses": int(c.missing_tpdos + c.late_tpdos),
+            "late_syncs": int(c.late_syncs), "saturated_commands": int(c.saturated_commands),
+            "foreign_frames": int(n.foreign), "unrouted_frames": int(n.unrouted)}
+        timing = self.master.cycle.timing
+        if timing is not None:
+            out["timing"] = {**timing.summary(), "late_syncs": int(c.late_syncs),
+                             "skipped_ticks": int(c.skipped_ticks), "stale_cycles": int(c.stale_cycles),
+                             "missing_tpdos": int(c.missing_tpdos), "late_tpdos": int(c.late_tpdos),
+                             "longest_stale_ms": round(c.longest_stale_s * 1e3, 3)}
+        return out
 
 
 def bus_link_factory(cfg: HilConfig, *, out_dir: Path, embedded: bool, settings: BusSettings | None = None,

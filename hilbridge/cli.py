@@ -9,6 +9,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from hilbridge import rt
 from hilbridge.busopen import OneLineErrorParser, add_bus_arguments, settings_from_config, settings_from_namespace
 from hilbridge.errors import HilbridgeError
 
@@ -26,6 +27,9 @@ def _load(args, *, periods: int | None = None):
         if periods < 1:
             raise ConfigError(f"--periods must be >= 1, got {periods}")
         cfg = dataclasses.replace(cfg, experiment=dataclasses.replace(cfg.experiment, periods=periods))
+    clock = getattr(args, "clock", None)
+    if clock is not None:
+        cfg = dataclasses.replace(cfg, bus=dataclasses.replace(cfg.bus, clock=clock))
     tp = getattr(args, "trajectory_period_s", None)
     if tp is not None:
         if not tp > 0:
@@ -45,6 +49,24 @@ def _laws(args) -> tuple[str, ...] | None:
     if bad:
         raise ConfigError(f"--laws: unknown law(s) {bad}; choose from {list(LAWS)}")
     return laws
+
+
+def _realtime_setup(args, cfg) -> dict:
+    """The process settings of the command line (before any thread starts: threads inherit them)
+    and, in realtime, the floor measured now: the ``timing`` entry of the summary's extras."""
+    applied = rt.setup_process(rt.settings_from_args(args), who="hilbridge")
+    if cfg.bus.clock != "realtime":
+        return {}
+    out: dict[str, Any] = {"process": list(applied), "period_s": cfg.control.period_s, "spin_s": cfg.bus.spin_s,
+                           "max_stale_s": cfg.bus.max_stale_s}
+    if args.floor_s > 0:
+        print(f"[hilbridge] the floor: {args.floor_s:g} s of a bare loop waiting for each "
+              f"{cfg.control.period_s * 1e3:g} ms tick", file=sys.stderr, flush=True)
+        out["floor"] = rt.measure_floor(cfg.control.period_s, args.floor_s, spin_s=cfg.bus.spin_s).summary()
+        f = out["floor"]
+        print(f"[hilbridge] floor: {f['late_ticks']} of {f['ticks']} ticks late by more than half a period, "
+              f"p99 {f['late_us_p99']:.0f} us, max {f['late_us_max']:.0f} us", file=sys.stderr, flush=True)
+    return {"timing": out}
 
 
 def _finish(summary: dict, args, wrote: str) -> int:
@@ -77,7 +99,9 @@ def cmd_demo(args) -> int:
         settings = settings_from_config(cfg.bus, interface=transport, channel=args.channel)
         extra = bus_summary(cfg, interface=transport, channel=args.channel, embedded=True)
         maker, kwargs = make_bus_factory, {"settings": settings, "out_dir": Path(args.out), "embedded": True}
-    jobs = args.jobs if args.jobs is not None else min(3, os.cpu_count() or 1)
+    extra = {**extra, **_realtime_setup(args, cfg)}
+    # realtime runs in parallel would take each other's CPU: one at a time unless asked
+    jobs = args.jobs if args.jobs is not None else (1 if cfg.bus.clock == "realtime" else min(3, os.cpu_count() or 1))
     print(f"[hilbridge] running the paper's experiment ({transport}, {jobs} worker process(es)), "
           f"outputs in {args.out}", file=sys.stderr)
     summary = run_experiment(cfg, args.out, factory_maker=maker, maker_kwargs=kwargs, transport=transport,
@@ -98,7 +122,9 @@ def cmd_run(args) -> int:
     if settings.interface == "virtual":
         print("[hilbridge] note: 'run' on the virtual interface needs drives in this process; use 'demo' for that",
               file=sys.stderr)
+    timing = _realtime_setup(args, cfg)
     factory, transport, extra = bus_link_factory(cfg, settings=settings, out_dir=Path(args.out), embedded=False)
+    extra = {**extra, **timing}
     summary = run_experiment(cfg, args.out, link_factory=factory, transport=transport,
                              progress=stderr_progress, extra=extra, laws=_laws(args), figures=not args.no_figures)
     return _finish(summary, args, "summary.json, report.md, figures and one candump log per law")
@@ -154,6 +180,13 @@ def _add_experiment_options(p: argparse.ArgumentParser, out: str) -> None:
     p.add_argument("--laws", help="comma-separated subset of baseline,nonadaptive,adaptive (default: the config's)")
     p.add_argument("--trajectory-period-s", type=float, help="override trajectory.period_s (shortened runs)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures (summary and report only)")
+    p.add_argument("--clock", choices=["lockstep", "realtime"],
+                   help="override bus.clock: lockstep (the drives advance one period per SYNC) or realtime "
+                        "(SYNC on the wall clock)")
+    rt.add_realtime_arguments(p)
+    p.add_argument("--floor-s", type=float, default=5.0,
+                   help="realtime: seconds of the floor (a bare loop waiting for each tick) measured just "
+                        "before the runs, reported in summary.json 'timing' (default 5; 0: none)")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -282,9 +282,30 @@ class BusConfig:
     """Lockstep: how long after SYNC the master waits for the TPDOs before counting them missing.
     Generous on purpose: in lockstep nothing is late by design, a miss means a lost frame or a
     stalled peer (a loaded CI machine under User-Mode Linux can pause a process for tens of ms)."""
+    realtime_deadline_s: float | None = None
+    """Realtime: how long after SYNC the master waits for the TPDOs (s); None: 0.7 of the period.
+    The RPDOs computed from them must still reach the drives before the next SYNC, so the
+    deadline plus the control step and the send must fit the period."""
     max_consecutive_misses: int = 3
-    """A joint whose TPDOs miss this many cycles in a row stops the run (a single miss holds the
-    previous command for one cycle, is counted, and the controller skips that sample)."""
+    """The miss policy in cycles. A cycle in which a joint's TPDOs did not all arrive (by
+    ``tpdo_deadline_s`` in lockstep, ``realtime_deadline_s`` in realtime) is stale: the
+    sample is never fed to the controller nor reused (its signals are NaN), the previous command
+    is held (sent again; the drives also keep the last RPDO), the velocity estimator restarts, and
+    the miss is counted. Lockstep: a joint that misses this many cycles in a row stops the run.
+    Realtime: it stops the run only once ``max_stale_s`` has passed as well (see there). Stopping
+    is the safe state: the master sends quick stop by RPDO and SDO, disables the drives and puts
+    them pre-operational, and says why."""
+    max_stale_s: float = 0.05
+    """The miss policy in time (realtime only, s): a joint may go this long without a fresh
+    sample (wall time from the SYNC of its last fresh sample to the present SYNC) while the last
+    command is held; past it (and ``max_consecutive_misses`` cycles) the run stops and the drives
+    are put in the safe state. 50 ms is 50 cycles at 1 kHz: a host hiccup of a few ms (the floor
+    of a shared machine is 3-7 ms at worst in 20 s) costs a few held commands, not the run; a
+    drive or a bus that is gone stops the run within 50 ms. Ticks missed entirely by the master
+    (a stall of a whole period) are skipped, not sent late in a burst, and counted."""
+    spin_s: float = 0.0002
+    """Realtime: the master sleeps (receiving) until this long before each tick, then spins on the
+    clock to it (s); a sleep alone wakes 50-100 us late on a shared machine. 0: sleep only."""
     heartbeat_period_s: float = 0.1
     pdo: PdoLayoutConfig = field(default_factory=PdoLayoutConfig)
 
@@ -295,6 +316,12 @@ class BusConfig:
         if len(set(self.node_ids)) != len(self.node_ids):
             raise ValueError(f"node_ids must be distinct, got {list(self.node_ids)}")
         _positive("bitrate_bit_per_s", self.bitrate_bit_per_s)
+        if self.max_consecutive_misses < 1:
+            raise ValueError(f"max_consecutive_misses must be >= 1, got {self.max_consecutive_misses}")
+        _nonnegative("max_stale_s", self.max_stale_s)
+        if self.realtime_deadline_s is not None:
+            _positive("realtime_deadline_s", self.realtime_deadline_s)
+        _nonnegative("spin_s", self.spin_s)
 
 
 @dataclass(frozen=True)

@@ -8,6 +8,8 @@
 - :func:`wait_until`: sleep, then spin on the clock to a due time. A sleep alone wakes 50-100 µs
   late here (timer slack, scheduler); the spin costs ``spin_s`` of CPU per tick and takes the
   wake-up to within a few µs whenever the scheduler lets the thread run.
+- :func:`add_realtime_arguments` / :func:`settings_from_args`: the same three options on every
+  command line that runs a cyclic phase (``hilbridge run|demo``, ``firmware-sim``).
 - :func:`measure_floor`: the floor of a run, a bare loop that only waits for each tick the same
   way (gc frozen), measured in the same process with the same settings just before the run: what
   the machine itself forces, against which the master's misses and lateness are compared.
@@ -18,6 +20,7 @@ the shared core, which the emulated drives may import.
 
 from __future__ import annotations
 
+import argparse
 import ctypes
 import ctypes.util
 import gc
@@ -136,7 +139,8 @@ class FloorResult:
 
 
 def measure_floor(period_s: float, duration_s: float, *, spin_s: float = DEFAULT_SPIN_S,
-                  clock: Callable[[], float] = time.perf_counter) -> FloorResult:
+                  clock: Callable[[], float] = time.perf_counter,
+                  sleep: Callable[[float], None] = time.sleep) -> FloorResult:
     """Wait for every tick of ``period_s`` for ``duration_s`` and record how late each wake-up is.
 
     The loop catches up (every tick is waited for, a late one at once): after a stall of d
@@ -151,10 +155,37 @@ def measure_floor(period_s: float, duration_s: float, *, spin_s: float = DEFAULT
         t0 = clock() + period_s
         for k in range(n):
             due = t0 + k * period_s
-            late[k] = wait_until(due, spin_s, clock=clock) - due
+            late[k] = wait_until(due, spin_s, clock=clock, sleep=sleep) - due
     finally:
         gc.unfreeze()
     return FloorResult(period_s, late)
 
 
-__all__ = ["DEFAULT_SPIN_S", "FloorResult", "RtSettings", "measure_floor", "setup_process", "wait_until"]
+def _priority(text: str) -> int:
+    value = int(text)
+    if not 1 <= value <= 99:
+        raise argparse.ArgumentTypeError(f"SCHED_FIFO priorities are 1..99, got {value}")
+    return value
+
+
+def add_realtime_arguments(p: argparse.ArgumentParser) -> None:
+    """--rt-priority, --cpu, --mlockall on a command line (``hilbridge run|demo``, ``firmware-sim``);
+    :func:`settings_from_args` reads them back."""
+    p.add_argument("--rt-priority", type=_priority, metavar="N",
+                   help="run this process SCHED_FIFO at priority N (1..99; opt-in, needs CAP_SYS_NICE: a "
+                        "warning where not permitted)")
+    p.add_argument("--cpu", type=int, metavar="N",
+                   help="run this process on CPU N only (give firmware-sim the other one; a warning where not "
+                        "permitted)")
+    p.add_argument("--mlockall", action="store_true",
+                   help="lock this process's memory (mlockall): no page faults in the cyclic phase (a warning "
+                        "where not permitted)")
+
+
+def settings_from_args(args: argparse.Namespace) -> RtSettings:
+    """The :class:`RtSettings` of the options of :func:`add_realtime_arguments`."""
+    return RtSettings(rt_priority=args.rt_priority, cpu=args.cpu, lock_memory=args.mlockall)
+
+
+__all__ = ["DEFAULT_SPIN_S", "FloorResult", "RtSettings", "add_realtime_arguments", "measure_floor", "settings_from_args",
+           "setup_process", "wait_until"]

@@ -22,6 +22,7 @@ from firmware_sim.physics import build_plant
 from hilbridge.config import HilConfig
 from hilbridge.experiment.report import write_report
 from hilbridge.experiment.runner import DirectLink, DriveLink, ProgressFn, RunResult, run_law
+from hilbridge.experiment.timing import timing_summary
 from hilbridge.model.robot import RobotModel, build_robot
 from hilbridge.trajectory import SumOfSines, make_trajectory
 
@@ -56,7 +57,7 @@ def run_summary(result: RunResult) -> dict:
         "adapting_cycles": result.adapting_cycles,
         "stale_cycles": result.stale_cycles,
         "wall_time_s": round(result.wall_time_s, 3),
-        **{k: v for k, v in result.link_stats.items()},
+        **{k: v for k, v in result.link_stats.items() if k != "timing"},  # timing: summary["timing"]
     }
 
 
@@ -140,12 +141,16 @@ def run_experiment(cfg: HilConfig, out_dir: str | Path, *, link_factory: LinkFac
         **(extra or {}),
     }
     results: dict[str, RunResult] = {}
+    timing_base = summary.pop("timing", None)  # the floor and the process settings (extra), runs added
 
     def record(law: str, res: RunResult) -> None:
         results[law] = res
         summary["runs"] = {k: run_summary(results[k]) for k in laws if k in results}  # config order
         summary["frames"] = sum(int(r.link_stats.get("frames", 0)) for r in results.values())
         summary["deadline_misses"] = sum(int(r.link_stats.get("deadline_misses", 0)) for r in results.values())
+        timed = {k: results[k].link_stats["timing"] for k in laws if k in results and "timing" in results[k].link_stats}
+        if timed or timing_base:
+            summary["timing"] = timing_summary(timing_base, timed, {k: results[k].cycles for k in timed})
         _write_json(out / "summary.json", summary)
 
     try:

@@ -34,6 +34,37 @@ def p_hat_table(summary: dict) -> str:
     return "\n".join(lines)
 
 
+def _fmt(d: dict | None) -> str:
+    if not d or d.get("p50") is None:
+        return "-"
+    return f"{d['p50']:.0f} / {d['p99']:.0f} / {d['max']:.0f}"
+
+
+def timing_section(summary: dict) -> list[str]:
+    """The realtime timing (summary ``timing``): the floor, each run, the checks; [] without it."""
+    t = summary.get("timing")
+    if not t:
+        return []
+    lines = ["## Timing (us: p50 / p99 / max)", ""]
+    floor = t.get("floor")
+    if floor:
+        lines.append(f"Floor (a bare loop waiting for each tick, {floor['duration_s']:g} s just before the runs): "
+                     f"late by more than half a period on {floor['late_ticks']} of {floor['ticks']} ticks, lateness "
+                     f"{floor['late_us_p50']:.0f} / {floor['late_us_p99']:.0f} / {floor['late_us_max']:.0f}.")
+    if t.get("process"):
+        lines.append(f"Process: {', '.join(t['process'])}.")
+    lines += ["", "| run | SYNC late | TPDOs after SYNC | master CPU per cycle | late SYNCs | skipped ticks | stale cycles |",
+              "|---|---|---|---|---|---|---|"]
+    for law, r in t.get("runs", {}).items():
+        lines.append(f"| {law} | {_fmt(r.get('sync_late_us'))} | {_fmt(r.get('tpdo_after_sync_us'))} | "
+                     f"{_fmt(r.get('master_cpu_us'))} | {r.get('late_syncs', 0)} | {r.get('skipped_ticks', 0)} | "
+                     f"{r.get('stale_cycles', 0)} |")
+    for law, checks in t.get("checks", {}).items():
+        for c in checks:
+            lines.append(f"\n{law}: {c['check']}: {c['measured']} ({c['threshold']}): {'yes' if c['passed'] else 'NO'}")
+    return [*lines, ""]
+
+
 def write_report(path: Path, summary: dict) -> None:
     figs = summary.get("figures", [])
     parts = [
@@ -58,6 +89,7 @@ def write_report(path: Path, summary: dict) -> None:
         "",
         "Units: m in kg, mc_* in kg m, I_* in kg m^2, about the last joint's frame.",
         "",
+        *timing_section(summary),
         "## Figures",
         "",
         *[f"![{f}]({f})" for f in figs],

@@ -9,6 +9,7 @@ SYNC).
 
 from __future__ import annotations
 
+import gc
 import sys
 import time
 from dataclasses import dataclass, field, replace
@@ -117,7 +118,15 @@ def stderr_progress(label: str, done: int, total: int) -> None:
 
 def run_law(cfg: HilConfig, robot: RobotModel, law: str, link: DriveLink, traj: SumOfSines, *,
             periods: int, progress: ProgressFn | None = None) -> RunResult:
-    """Run ``law`` for ``periods`` trajectory periods through ``link``; returns the recorded signals."""
+    """Run ``law`` for ``periods`` trajectory periods through ``link``; returns the recorded signals.
+
+    The cyclic phase allocates nothing that lives on: the recorded arrays are allocated (and
+    their pages touched) before the first cycle, a link with ``prepare(cycles)`` prepares itself
+    then (the master: timing rows, its codecs, polling mode), a realtime link also gets the
+    control step run once on a made-up sample (the step is pure: nothing of it is kept), and the
+    garbage collector is frozen for the loop (``gc.freeze()``: the objects of the set-up are not
+    scanned again; the loop's own objects die by reference count, so collections are rare and short).
+    """
     params = make_params(cfg, robot, law)  # type: ignore[arg-type]
     state = initial_state(params)
     T = cfg.control.period_s
@@ -126,16 +135,39 @@ def run_law(cfg: HilConfig, robot: RobotModel, law: str, link: DriveLink, traj: 
     n, m = robot.n, len(params.unknown_columns)
     times = np.arange(N) * T
     q_d, v_d, a_d = traj.sample(times)
+    # full(), not empty(): the pages are touched here, not in the cyclic phase
     rec = RunResult(law=law, period_s=T, trajectory_period_s=traj.period_s, t=times, q_d=q_d,
-                    q=np.empty((N, n)), s=np.empty((N, n)), tau=np.empty((N, n)), tau_m=np.empty((N, n)),
-                    p_hat=np.empty((N, m)))
-    t0 = time.perf_counter()
+                    q=np.full((N, n), np.nan), s=np.full((N, n), np.nan), tau=np.full((N, n), np.nan),
+                    tau_m=np.full((N, n), np.nan), p_hat=np.full((N, m), np.nan))
+    prepare = getattr(link, "prepare", None)
+    if prepare is not None:
+        prepare(N)
+    if getattr(link, "realtime", False):
+        _warm_up(params, state, q_d[0], Desired(q_d[0], v_d[0], a_d[0]))
     clamped = dclamped = adapting = stale = 0
     last_cmd = DriveCommands(np.zeros(n))
-    k = -1
+    k = 0
+    next_report = per_period
+    # freeze without a collection first: a full collection here takes about 0.1 s with the GIL
+    # held (numpy, pinocchio, python-can objects), long enough to starve the master's heartbeat
+    # thread; the little garbage of the set-up frozen with the rest costs nothing
+    gc.freeze()
+    t0 = time.perf_counter()
     try:
-        for k in range(N):
+        while k < N:
             meas = link.sample()
+            skipped = getattr(link, "skipped", 0)
+            if skipped:
+                # realtime: the master skipped whole ticks (it stalled); the plant went on, and so
+                # does the trajectory: those cycles are missed (NaN rows), the velocity estimator
+                # restarts (its difference would span the gap)
+                hole = min(skipped, N - k)
+                rec.p_hat[k:k + hole] = state.p_hat
+                stale += hole
+                k += hole
+                state = replace(state, q_fine_prev=None)
+                if k >= N:
+                    break
             if getattr(link, "stale", False):
                 # A sample with missing TPDOs is never fed to the controller nor reused: the
                 # previous command is held for this cycle, the miss is counted, and the velocity
@@ -143,35 +175,46 @@ def run_law(cfg: HilConfig, robot: RobotModel, law: str, link: DriveLink, traj: 
                 link.command(last_cmd)
                 state = replace(state, q_fine_prev=None, cycle=state.cycle + 1)
                 stale += 1
-                for arr in (rec.q, rec.s, rec.tau, rec.tau_m):
-                    arr[k] = np.nan
                 _record_measured(rec, k, N, meas)
                 rec.p_hat[k] = state.p_hat
-                continue
-            cmd, state, info = step(params, state, meas, Desired(q_d[k], v_d[k], a_d[k]))
-            link.command(cmd)
-            last_cmd = cmd
-            rec.q[k] = meas.link_position_rad
-            rec.s[k] = info.s
-            rec.tau[k] = meas.joint_torque_nm
-            rec.tau_m[k] = cmd.motor_torque_nm
-            _record_measured(rec, k, N, meas)
-            rec.p_hat[k] = state.p_hat
-            clamped += int(info.torque_clamped.any())
-            dclamped += int(info.desired_clamped.any())
-            adapting += int(info.adapting)
-            if progress is not None and (k + 1) % per_period == 0:
-                progress(law, (k + 1) // per_period, periods)
+            else:
+                cmd, state, info = step(params, state, meas, Desired(q_d[k], v_d[k], a_d[k]))
+                link.command(cmd)
+                last_cmd = cmd
+                rec.q[k] = meas.link_position_rad
+                rec.s[k] = info.s
+                rec.tau[k] = meas.joint_torque_nm
+                rec.tau_m[k] = cmd.motor_torque_nm
+                _record_measured(rec, k, N, meas)
+                rec.p_hat[k] = state.p_hat
+                clamped += int(info.torque_clamped.any())
+                dclamped += int(info.desired_clamped.any())
+                adapting += int(info.adapting)
+            k += 1
+            if progress is not None and k >= next_report:
+                progress(law, k // per_period, periods)
+                next_report = (k // per_period + 1) * per_period
     except BaseException as err:
         _truncate(rec, k)  # keep what was recorded up to the failure, and hand it to the caller
         err.hilbridge_partial = rec  # type: ignore[attr-defined]  # pickled with the exception
         raise
     finally:
+        gc.unfreeze()
         rec.torque_clamped, rec.desired_clamped, rec.adapting_cycles = clamped, dclamped, adapting
         rec.stale_cycles = stale
         rec.wall_time_s = time.perf_counter() - t0
         rec.link_stats = link.stats()
     return rec
+
+
+def _warm_up(params, state, q0: np.ndarray, desired: Desired) -> None:
+    """Run the control step once on a made-up sample at ``q0`` at rest and drop the result: the
+    first call of each numpy and pinocchio path is slower, and a realtime run's first cycle
+    must not pay it. The step is pure: ``state`` is not changed and nothing is kept."""
+    zeros = np.zeros_like(q0)
+    values = {s.name: (q0 if s.name in ("link_position_rad", "motor_position_rad") else zeros)
+              for s in signal_table.MEASURED if s.needed and not s.integer}
+    step(params, state, DriveMeasurements(**values), desired)
 
 
 def _record_measured(rec: RunResult, k: int, n_cycles: int, meas: DriveMeasurements) -> None:

@@ -125,12 +125,16 @@ class CyclicExchange:
         mode: lockstep or realtime.
         emcy: consulted at every cycle; a fault EMCY raises :class:`NodeFaultError`.
         deadline_s: default wait for the TPDOs after the SYNC (s); lockstep default 1 s,
-            realtime default half a period.
+            realtime default :attr:`REALTIME_DEADLINE` of the period.
         max_consecutive_misses: the miss policy (see the module docstring), in cycles.
         max_stale_s: the miss policy in realtime, in time (s); 0: cycles only.
         spin_s: realtime: spin on the clock this long before each tick (s).
         clock: the clock of the ticks and stamps (s); ``time.perf_counter``.
     """
+
+    #: realtime: the default TPDO deadline after the SYNC, as a fraction of the period (the RPDOs
+    #: computed from the TPDOs must still reach the drives before the next SYNC)
+    REALTIME_DEADLINE = 0.7
 
     def __init__(
         self,
@@ -154,7 +158,8 @@ class CyclicExchange:
         self.period_s = period_s
         self.mode = ClockMode(mode)
         self.emcy = emcy
-        self.deadline_s = deadline_s if deadline_s is not None else (1.0 if self.mode == ClockMode.LOCKSTEP else 0.5 * period_s)
+        self.deadline_s = deadline_s if deadline_s is not None else (
+            1.0 if self.mode == ClockMode.LOCKSTEP else self.REALTIME_DEADLINE * period_s)
         self.max_consecutive_misses = max_consecutive_misses
         self.max_stale_s = max_stale_s
         self.spin_s = spin_s

@@ -142,13 +142,15 @@ class Master:
     # cycle pauses the notifier thread; an error of a cycle and shutdown start it again (SDO, NMT
     # waits and anything the caller does after a failed cycle need it). Plain try/except, not a
     # context manager: these run every cycle (a generator-based one costs about 2 us a call).
-    def _enter_cyclic(self) -> None:
+    def enter_cyclic(self) -> None:
+        """Enter the cyclic phase now (the first cycle does it otherwise): with ``poll_cycle`` the
+        receive thread is paused, which waits up to its receive timeout."""
         if self.config.poll_cycle and not self.network.paused and self.network.running:
             self.network.pause_thread()
 
     def sync_and_collect(self, deadline_s: float | None = None) -> CycleSample:
         if not self.network.paused:
-            self._enter_cyclic()
+            self.enter_cyclic()
         try:
             return self.cycle.sync_and_collect(deadline_s)
         except BaseException:
@@ -164,7 +166,7 @@ class Master:
 
     def exchange(self, commands: DriveCommands | None) -> DriveMeasurements:
         if not self.network.paused:
-            self._enter_cyclic()
+            self.enter_cyclic()
         try:
             return self.cycle.exchange(commands)
         except BaseException:

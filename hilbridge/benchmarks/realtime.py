@@ -1,0 +1,268 @@
+"""The master's work per cycle, and real time at 1 kHz against the floor of this machine.
+
+``measure(quick: bool = False) -> dict`` returns (µs unless the key says otherwise):
+
+- ``master_cycle_us.{median,p99}``: the master's own work per cycle on the 2-DOF default (SYNC
+  out, TPDO collection and decode, RPDO encode and send, the bookkeeping of the cycle and of
+  ``BusLink``: ``BusLink.sample`` + ``BusLink.command``), wall time per cycle in a loop of
+  lockstep cycles on a null bus (a ``can.BusABC`` that answers each SYNC at once with the four
+  TPDOs of two enabled drives, prebuilt: no transport, no emulator, no controller), gc frozen;
+  ``master_cycle_recorded_us.{median,p99}`` the same with the candump recording (apart, as
+  the issue asks); ``master_cycle_us.cpu_median`` the thread's CPU time.
+- ``realtime_1khz.{cycles,missed,sync_late_us_p99,sync_late_us_max,tpdo_after_sync_us_p99,
+  floor_late_ticks,floor_late_us_p99,...}``: ``hilbridge run --clock realtime`` of the adaptive
+  law at 1 ms against ``firmware-sim`` in its own process on python-can's ``udp_multicast``
+  inside a private network namespace (``tools/netns-run``), each on its own CPU at SCHED_FIFO 10
+  (degraded to warnings where not permitted); the floor is measured by the run itself just before
+  it (``timing.floor`` of its summary.json). ``missed`` = ticks skipped by the master + stale
+  cycles. Quick: 5 s (a 5 s trajectory period, 2 s of floor); full: 60 s (six 10 s periods, 5 s
+  of floor). Without a namespace (no tools/netns-run, or it cannot make one) the emulator runs in
+  this process on the virtual bus instead, with a ``note``: that one does not keep 1 kHz (the
+  issue's starting point) and is reported, not checked.
+- ``realtime_1khz.checks.{completed,missed_vs_floor,sync_late_p99_vs_floor}``: the issue's
+  targets as ratios against the floor of the same run (missed cycles <= 2x the floor's late
+  ticks at the same rate; SYNC lateness p99 <= 2x the floor's p99 + 50 µs). Never an absolute time.
+
+``python -m hilbridge.benchmarks.realtime [--quick] [--json FILE]`` prints the dict.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import gc
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import can
+import numpy as np
+
+from hilbridge.busrun import BusLink, master_config
+from hilbridge.config import load_config
+from hilbridge.master import Master
+from hilbridge.master.layout import make_layout
+from hilbridge.protocol.constants import COB_SYNC
+from hilbridge.signals import DriveCommands
+
+ROOT = Path(__file__).resolve().parents[2]
+NETNS_RUN = ROOT / "tools" / "netns-run"
+GROUP = "239.74.163.2"  # an IPv4 group: netns-run routes 224.0.0.0/4 on lo only
+#: operation enabled (CiA 402 statusword), what an enabled drive reports
+_STATUSWORD_ENABLED = 0x0027
+
+
+class NullDriveBus(can.BusABC):
+    """A bus on which every SYNC is answered at once by the TPDOs of ``replies`` (prebuilt
+    messages, the same objects every cycle): the master's cycle with no transport cost."""
+
+    def __init__(self, replies: list[can.Message]):
+        super().__init__(channel="null")
+        self.channel_info = "null drive bus"
+        self._replies = replies
+        self._queue: collections.deque[can.Message] = collections.deque()
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if msg.arbitration_id == COB_SYNC:
+            self._queue.extend(self._replies)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        return (self._queue.popleft() if self._queue else None), True
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:  # no filters: skip BusABC's loop
+        q = self._queue
+        return q.popleft() if q else None
+
+
+def _tpdo_replies(cfg) -> list[can.Message]:
+    """The TPDOs of the default layout for joints at rest at 0.5 rad, drives enabled."""
+    layout = make_layout(cfg.node_ids, cfg.pdo_layout())
+    out = []
+    for plan in layout.tpdos:
+        values = [_STATUSWORD_ENABLED if name == "statusword" else 0.5 if name.endswith("_rad") else 1.0
+                  for name in plan.codec.names]
+        data, _ = plan.codec.encode(values)
+        out.append(can.Message(arbitration_id=plan.cob_id, data=data, is_extended_id=False, timestamp=1.0))
+    return out
+
+
+def master_cycle(cycles: int = 20000, *, warmup: int = 500, log_path: Path | None = None) -> dict[str, float]:
+    """µs per cycle of ``BusLink.sample`` + ``BusLink.command`` on the null bus (see the module docstring)."""
+    cfg = load_config()
+    bus = NullDriveBus(_tpdo_replies(cfg))
+    master = Master(bus, master_config(cfg), log_path=log_path)
+    wall = np.zeros(cycles)
+    cpu = np.zeros(cycles)
+    try:
+        master.network.start()
+        link = BusLink(master, "null")
+        link.prepare(cycles + warmup)
+        cmd = DriveCommands(np.array([1.0, -2.0])[: len(cfg.node_ids)])
+        for _ in range(warmup):
+            link.sample()
+            link.command(cmd)
+        master.cycle.timing = None  # the loop times itself: no timing rows inside the measured work
+        pc, tt = time.perf_counter, time.thread_time
+        gc.freeze()
+        try:
+            for k in range(cycles):
+                t0, c0 = pc(), tt()
+                link.sample()
+                link.command(cmd)
+                wall[k], cpu[k] = pc() - t0, tt() - c0
+        finally:
+            gc.unfreeze()
+        if link.stale:
+            raise RuntimeError("null bus: a cycle was stale")
+    finally:
+        master.shutdown("benchmark done")
+        bus.shutdown()
+    return {"median": float(np.median(wall) * 1e6), "p99": float(np.percentile(wall, 99) * 1e6),
+            "cpu_median": float(np.median(cpu) * 1e6), "cycles": cycles}
+
+
+# --------------------------------------------------------------------------- real time at 1 kHz
+def _run_pair(out: Path, seconds: float, floor_s: float, rt_priority: int | None) -> dict:
+    """Inside a namespace: firmware-sim (CPU 0) and ``hilbridge run --clock realtime`` (CPU 1)."""
+    from hilbridge.cli import main as hilbridge_main
+
+    out.mkdir(parents=True, exist_ok=True)
+    ready = out / "ready"
+    prio = ["--rt-priority", str(rt_priority)] if rt_priority else []
+    fw = subprocess.Popen(
+        [sys.executable, "-m", "firmware_sim.cli", "--interface", "udp_multicast", "--channel", GROUP,
+         "--clock", "realtime", "--status-s", "0", "--ready-file", str(ready), "--cpu", "0", *prio],
+        stderr=open(out / "firmware-sim.err", "w"))
+    try:
+        t0 = time.monotonic()
+        while not ready.exists():
+            if fw.poll() is not None or time.monotonic() - t0 > 30:
+                raise RuntimeError(f"firmware-sim did not start: {(out / 'firmware-sim.err').read_text()}")
+            time.sleep(0.05)
+        # one trajectory period of `seconds` (quick) or 10 s periods (full): the adaptive law
+        period = seconds if seconds < 10 else 10.0
+        rc = hilbridge_main(["run", "--interface", "udp_multicast", "--channel", GROUP, "--clock", "realtime",
+                             "--laws", "adaptive", "--periods", str(max(1, round(seconds / period))),
+                             "--trajectory-period-s", f"{period:g}", "--floor-s", f"{floor_s:g}",
+                             "--cpu", "1", *prio, "--no-figures", "--out", str(out)])
+    finally:
+        fw.terminate()
+        fw.wait(timeout=10)
+    summary = json.loads((out / "summary.json").read_text())
+    summary["exit_code"] = rc
+    return summary
+
+
+def _in_process(out: Path, seconds: float, floor_s: float) -> dict:
+    """No namespace: the emulated drives in this process on the virtual bus (reported, not checked)."""
+    from hilbridge.cli import main as hilbridge_main
+
+    period = seconds if seconds < 10 else 10.0
+    rc = hilbridge_main(["demo", "--transport", "virtual", "--clock", "realtime", "--laws", "adaptive",
+                         "--periods", str(max(1, round(seconds / period))), "--trajectory-period-s", f"{period:g}",
+                         "--floor-s", f"{floor_s:g}", "--jobs", "1", "--no-figures", "--out", str(out)])
+    summary = json.loads((out / "summary.json").read_text())
+    summary["exit_code"] = rc
+    return summary
+
+
+def _figures(summary: dict, *, where: str) -> dict[str, Any]:
+    t = summary.get("timing", {})
+    floor = t.get("floor", {})
+    run = t.get("runs", {}).get("adaptive", {})
+    runs = summary.get("runs", {}).get("adaptive", {})
+    failed = summary.get("failed")
+    cycles = runs.get("cycles", 0)
+    missed = int(run.get("skipped_ticks", 0)) + int(run.get("stale_cycles", 0))
+    late = run.get("sync_late_us") or {}
+    tpdo = run.get("tpdo_after_sync_us") or {}
+    cpu = run.get("master_cpu_us") or {}
+    checks = {c["check"]: c["passed"] for c in t.get("checks", {}).get("adaptive", [])}
+    fig: dict[str, Any] = {
+        "where": where, "cycles": cycles, "missed": missed, "late_syncs": run.get("late_syncs"),
+        "skipped_ticks": run.get("skipped_ticks"), "stale_cycles": run.get("stale_cycles"),
+        "sync_late_us_p50": late.get("p50"), "sync_late_us_p99": late.get("p99"), "sync_late_us_max": late.get("max"),
+        "tpdo_after_sync_us_p50": tpdo.get("p50"), "tpdo_after_sync_us_p99": tpdo.get("p99"),
+        "tpdo_after_sync_us_max": tpdo.get("max"), "master_cpu_us_p50": cpu.get("p50"),
+        "master_cpu_us_p99": cpu.get("p99"), "floor_ticks": floor.get("ticks"),
+        "floor_late_ticks": floor.get("late_ticks"), "floor_late_us_p99": floor.get("late_us_p99"),
+        "floor_late_us_max": floor.get("late_us_max"), "m_hat_final_kg": (runs.get("p_hat_final") or [None])[0],
+        "process": t.get("process"), "failed": failed["error"] if failed else None,
+    }
+    if where == "netns":
+        values = list(checks.values())
+        fig["checks"] = {"completed": failed is None and cycles > 0,
+                         "missed_vs_floor": bool(values and values[0]),
+                         "sync_late_p99_vs_floor": bool(len(values) > 1 and values[1])}
+    else:
+        fig["note"] = ("no private network namespace here: the emulated drives ran in this process on the "
+                       "virtual bus, which does not keep 1 kHz; reported, not checked")
+    return fig
+
+
+def realtime_1khz(seconds: float, floor_s: float, *, rt_priority: int | None = 10) -> dict[str, Any]:
+    """The real-time run (see the module docstring), through tools/netns-run when it can."""
+    with tempfile.TemporaryDirectory(prefix="hilbridge-rt-") as tmp:
+        out = Path(tmp)
+        if os.environ.get("NETNS_RUN") == "1":  # already inside a namespace
+            return _figures(_run_pair(out, seconds, floor_s, rt_priority), where="netns")
+        if NETNS_RUN.exists():
+            result = out / "result.json"
+            cmd = [str(NETNS_RUN), "--timeout", str(int(seconds + floor_s + 120)), "--", sys.executable, "-m",
+                   "hilbridge.benchmarks.realtime", "--inside", str(out / "run"), "--seconds", f"{seconds:g}",
+                   "--floor-s", f"{floor_s:g}", "--rt-priority", str(rt_priority or 0), "--result", str(result)]
+            rc = subprocess.run(cmd, stdin=subprocess.DEVNULL).returncode
+            if rc == 0 and result.exists():
+                return _figures(json.loads(result.read_text()), where="netns")
+            if rc != 77:
+                raise RuntimeError(f"{NETNS_RUN.name} failed (exit {rc})")
+        return _figures(_in_process(out / "run", seconds, floor_s), where="in-process")
+
+
+def measure(quick: bool = False) -> dict[str, Any]:
+    """The figures of this module (see the module docstring)."""
+    cycles = 5000 if quick else 20000
+    with tempfile.TemporaryDirectory(prefix="hilbridge-bench-") as tmp:
+        recorded = master_cycle(cycles, log_path=Path(tmp) / "cycle.log")
+    bare = master_cycle(cycles)
+    return {"master_cycle_us": bare,
+            "master_cycle_recorded_us": {"median": recorded["median"], "p99": recorded["p99"]},
+            "realtime_1khz": realtime_1khz(5.0 if quick else 60.0, 2.0 if quick else 5.0)}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m hilbridge.benchmarks.realtime", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true", help="5 s of real time instead of 60 s")
+    ap.add_argument("--json", metavar="FILE", help="also write the figures to FILE")
+    ap.add_argument("--part", choices=["all", "master", "realtime"], default="all")
+    # the second stage, inside the namespace (used by realtime_1khz)
+    ap.add_argument("--inside", help=argparse.SUPPRESS)
+    ap.add_argument("--seconds", type=float, default=5.0, help=argparse.SUPPRESS)
+    ap.add_argument("--floor-s", type=float, default=2.0, help=argparse.SUPPRESS)
+    ap.add_argument("--rt-priority", type=int, default=10, help=argparse.SUPPRESS)
+    ap.add_argument("--result", help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.inside:
+        summary = _run_pair(Path(args.inside), args.seconds, args.floor_s, args.rt_priority or None)
+        Path(args.result).write_text(json.dumps(summary))
+        return 0
+    if args.part == "master":
+        figures: dict[str, Any] = {"master_cycle_us": master_cycle(5000 if args.quick else 20000)}
+    elif args.part == "realtime":
+        figures = {"realtime_1khz": realtime_1khz(5.0 if args.quick else 60.0, 2.0 if args.quick else 5.0)}
+    else:
+        figures = measure(args.quick)
+    text = json.dumps(figures, indent=2)
+    print(text)
+    if args.json:
+        Path(args.json).write_text(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
