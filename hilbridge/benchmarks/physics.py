@@ -1,23 +1,26 @@
 """The emulator's physics: plant + sensors per control period with each engine, and MuJoCo as a peer.
 
-``measure(quick=False)`` returns (µs unless the key says otherwise; ``_p99`` the 99th percentile):
+``measure(quick=False)`` returns (µs unless the key says otherwise; ``_p99`` the 99th percentile),
+as top-level keys of tools/bench's JSON:
 
 - ``plant_step_us`` / ``plant_step_us_p99``: one control period of the default config's plant with
   its sensors, default engine (``physics.engine`` of configs/lwr2.yaml): ``sense()`` then
-  ``advance()``, 2 joints, 1 ms, 2 RK4 sub-steps; ``engine``: which engine that is;
+  ``advance()``, 2 joints, 1 ms, 2 RK4 sub-steps;
 - ``plant_step_us_pinocchio``, ``plant_step_us_mujoco`` (each with ``_p99``): the same per engine;
-- ``advance_us_pinocchio``, ``advance_us_mujoco``, ``sense_us``: the parts (medians);
-- ``aba_us``: one pinocchio ABA call from Python on the same arm, the physics floor (8 per period;
-  timed in the same rounds), and ``plant_step_over_aba``, the default engine's step in ABA calls;
 - ``emulator_rtf``: real-time factor of the default engine, control period / ``plant_step_us``;
 - ``peer_mujoco``: ``ours_us`` (the pinocchio engine: our RK4 around pinocchio's ABA) and
   ``theirs_us`` (MuJoCo's RK4 on the same model) per period with the sensors, ``ratio`` =
   theirs / ours (above 1: ours is faster), and ``max_dq_rad``, the largest difference of the
   link angles q between the engines over one trajectory period (10 s) in closed loop under the
   non-adaptive law, directly coupled (2 s in quick mode);
-- quick mode only: ``checks``, a list of {check, measured, target, passed}: the agreement
-  (max_dq_rad <= 1e-3 rad), the step in ABA calls (<= 33, the issue's 30 µs at its 0.9 µs ABA) and
-  the peer ratio (>= 0.5: our engine within twice MuJoCo's time); ``passed``: all of them.
+- ``physics``: ``engine`` (the default), ``aba_us`` (one pinocchio ABA call from Python on the
+  same arm, the physics floor: 8 per period; timed in the same rounds), ``plant_step_over_aba``
+  (the default engine's step in ABA calls), ``advance_us_<engine>`` and ``sense_us`` (the parts),
+  ``agreement_s`` (the closed-loop run's length), ``n_joints``, ``period_s``, ``substeps``;
+- quick mode only, ``physics_checks``: ``agreement_pass`` (max_dq_rad <= 1e-3 rad),
+  ``step_to_aba_pass`` (plant_step_over_aba <= 33: the issue's 30 µs at its 0.9 µs ABA) and
+  ``peer_ratio_pass`` (ratio >= 0.5: our engine within twice MuJoCo's time; the former plant
+  was at 0.3).
 
 Timing: each step is timed alone (``perf_counter``), the engines and the ABA interleaved in rounds
 so that a load change on the shared machine hits all alike; medians and p99 over all rounds.
@@ -125,35 +128,31 @@ def measure(quick: bool = False) -> dict[str, Any]:
     times = _time_steps(plants, robot, inputs, period, rounds)
     aba = _us(times["aba"]["call"])[0]
 
-    out: dict[str, Any] = {"engine": cfg.physics.engine, "n_joints": robot.n, "period_s": period,
-                           "substeps": cfg.physics.substeps, "aba_us": aba}
-    for engine in PHYSICS_ENGINES:
-        med, p99 = _us(times[engine]["step"])
-        out[f"plant_step_us_{engine}"], out[f"plant_step_us_{engine}_p99"] = med, p99
-        out[f"advance_us_{engine}"] = _us(times[engine]["advance"])[0]
-    out["sense_us"] = _us(times[cfg.physics.engine]["sense"])[0]
-    out["plant_step_us"] = out[f"plant_step_us_{cfg.physics.engine}"]
-    out["plant_step_us_p99"] = out[f"plant_step_us_{cfg.physics.engine}_p99"]
-    out["plant_step_over_aba"] = out["plant_step_us"] / aba
+    engine = cfg.physics.engine
+    detail: dict[str, Any] = {"engine": engine, "n_joints": robot.n, "period_s": period,
+                              "substeps": cfg.physics.substeps, "aba_us": aba}
+    out: dict[str, Any] = {}
+    for name in PHYSICS_ENGINES:
+        med, p99 = _us(times[name]["step"])
+        out[f"plant_step_us_{name}"], out[f"plant_step_us_{name}_p99"] = med, p99
+        detail[f"advance_us_{name}"] = _us(times[name]["advance"])[0]
+    detail["sense_us"] = _us(times[engine]["sense"])[0]
+    out["plant_step_us"] = out[f"plant_step_us_{engine}"]
+    out["plant_step_us_p99"] = out[f"plant_step_us_{engine}_p99"]
+    detail["plant_step_over_aba"] = out["plant_step_us"] / aba
     out["emulator_rtf"] = period * 1e6 / out["plant_step_us"]
     cycles = int(round((2.0 if quick else traj.period_s) / period))
     ours, theirs = out["plant_step_us_pinocchio"], out["plant_step_us_mujoco"]
-    out["peer_mujoco"] = {"ours_us": ours, "theirs_us": theirs, "ratio": theirs / ours,
-                          "max_dq_rad": max_dq_rad(cfg, robot, cycles), "agreement_s": cycles * period}
+    dq = max_dq_rad(cfg, robot, cycles)
+    out["peer_mujoco"] = {"ours_us": ours, "theirs_us": theirs, "ratio": theirs / ours, "max_dq_rad": dq}
+    detail["agreement_s"] = cycles * period
+    out["physics"] = detail
     if quick:
-        checks = [
-            {"check": "engines agree: max |q_pinocchio - q_mujoco| in closed loop (rad)",
-             "measured": out["peer_mujoco"]["max_dq_rad"], "target": f"<= {AGREEMENT_RAD:g}",
-             "passed": out["peer_mujoco"]["max_dq_rad"] <= AGREEMENT_RAD},
-            {"check": "plant + sensors per period, default engine, in ABA calls",
-             "measured": out["plant_step_over_aba"], "target": f"<= {MAX_STEP_OVER_ABA:g}",
-             "passed": out["plant_step_over_aba"] <= MAX_STEP_OVER_ABA},
-            {"check": "peer ratio: MuJoCo's step / our pinocchio engine's step",
-             "measured": out["peer_mujoco"]["ratio"], "target": f">= {MIN_PEER_RATIO:g}",
-             "passed": out["peer_mujoco"]["ratio"] >= MIN_PEER_RATIO},
-        ]
-        out["checks"] = checks
-        out["passed"] = all(c["passed"] for c in checks)
+        out["physics_checks"] = {
+            "agreement_pass": bool(dq <= AGREEMENT_RAD),
+            "step_to_aba_pass": bool(detail["plant_step_over_aba"] <= MAX_STEP_OVER_ABA),
+            "peer_ratio_pass": bool(out["peer_mujoco"]["ratio"] >= MIN_PEER_RATIO),
+        }
     return out
 
 
