@@ -23,7 +23,15 @@
   targets as ratios against the floor of the same run (missed cycles <= 2x the floor's late
   ticks at the same rate; SYNC lateness p99 <= 2x the floor's p99 + 50 µs). Never an absolute time.
 
-``python -m hilbridge.benchmarks.realtime [--quick] [--json FILE]`` prints the dict.
+``means(seconds)`` (``--part means``, not in ``measure``): what each means bought, the same
+real-time run once per step of :data:`MEANS_STEPS`, each with the steps before it (sleep only,
+SCHED_OTHER, any CPU; + sleep-then-spin; + SCHED_FIFO; + each process on its own CPU; +
+mlockall), each against its own floor. The warm-up, ``gc.freeze()`` and the preallocation are in
+every run and reported by it (``before_first_sync``: what the preparation took before the first
+SYNC, the lateness the first cycles would have had; ``cyclic_phase``: collections, page faults).
+
+``python -m hilbridge.benchmarks.realtime [--quick] [--part all|master|realtime|means] [--json FILE]``
+prints the dict.
 """
 
 from __future__ import annotations
@@ -127,16 +135,32 @@ def master_cycle(cycles: int = 20000, *, warmup: int = 500, log_path: Path | Non
 
 
 # --------------------------------------------------------------------------- real time at 1 kHz
-def _run_pair(out: Path, seconds: float, floor_s: float, rt_priority: int | None) -> dict:
-    """Inside a namespace: firmware-sim (CPU 0) and ``hilbridge run --clock realtime`` (CPU 1)."""
+#: the process settings of the real-time run: each process on its own CPU at SCHED_FIFO 10
+MEANS_ALL = {"fw": ["--cpu", "0", "--rt-priority", "10"], "hb": ["--cpu", "1", "--rt-priority", "10", "--mlockall"],
+             "spin_s": None}
+
+
+def _run_pair(out: Path, seconds: float, floor_s: float, *, fw_args: list[str], hb_args: list[str],
+              spin_s: float | None = None) -> dict:
+    """Inside a namespace: firmware-sim and ``hilbridge run --clock realtime`` (with these extra
+    options each; ``spin_s`` None: the config's); returns the run's summary.json."""
     from hilbridge.cli import main as hilbridge_main
 
     out.mkdir(parents=True, exist_ok=True)
     ready = out / "ready"
-    prio = ["--rt-priority", str(rt_priority)] if rt_priority else []
+    config: list[str] = []
+    if spin_s is not None:  # a copy of the default config with bus.spin_s set
+        import yaml
+
+        from hilbridge.config import DEFAULT_CONFIG
+
+        data = yaml.safe_load(DEFAULT_CONFIG.read_text())
+        data.setdefault("bus", {})["spin_s"] = spin_s
+        (out / "config.yaml").write_text(yaml.safe_dump(data))
+        config = ["--config", str(out / "config.yaml")]
     fw = subprocess.Popen(
         [sys.executable, "-m", "firmware_sim.cli", "--interface", "udp_multicast", "--channel", GROUP,
-         "--clock", "realtime", "--status-s", "0", "--ready-file", str(ready), "--cpu", "0", *prio],
+         "--clock", "realtime", "--status-s", "0", "--ready-file", str(ready), *fw_args],
         stderr=open(out / "firmware-sim.err", "w"))
     try:
         t0 = time.monotonic()
@@ -146,16 +170,29 @@ def _run_pair(out: Path, seconds: float, floor_s: float, rt_priority: int | None
             time.sleep(0.05)
         # one trajectory period of `seconds` (quick) or 10 s periods (full): the adaptive law
         period = seconds if seconds < 10 else 10.0
-        rc = hilbridge_main(["run", "--interface", "udp_multicast", "--channel", GROUP, "--clock", "realtime",
+        rc = hilbridge_main(["run", *config, "--interface", "udp_multicast", "--channel", GROUP, "--clock", "realtime",
                              "--laws", "adaptive", "--periods", str(max(1, round(seconds / period))),
                              "--trajectory-period-s", f"{period:g}", "--floor-s", f"{floor_s:g}",
-                             "--cpu", "1", *prio, "--no-figures", "--out", str(out)])
+                             *hb_args, "--no-figures", "--out", str(out)])
     finally:
         fw.terminate()
         fw.wait(timeout=10)
     summary = json.loads((out / "summary.json").read_text())
     summary["exit_code"] = rc
     return summary
+
+
+#: the means, added one at a time (each variant has all the ones before it); warm-up, gc.freeze
+#: and the preallocation are always on and measured inside each run (timing.runs.*.before_first_sync
+#: and cyclic_phase: the time they took before the first SYNC, collections and page faults)
+MEANS_STEPS: tuple[tuple[str, dict], ...] = (
+    ("sleep only, SCHED_OTHER, any CPU", {"fw": [], "hb": [], "spin_s": 0.0}),
+    ("+ sleep-then-spin (200 us)", {"fw": [], "hb": [], "spin_s": None}),
+    ("+ SCHED_FIFO 10 (both processes)", {"fw": ["--rt-priority", "10"], "hb": ["--rt-priority", "10"], "spin_s": None}),
+    ("+ each on its own CPU (emulator 0, master 1)",
+     {"fw": ["--cpu", "0", "--rt-priority", "10"], "hb": ["--cpu", "1", "--rt-priority", "10"], "spin_s": None}),
+    ("+ mlockall (master)", MEANS_ALL),
+)
 
 
 def _in_process(out: Path, seconds: float, floor_s: float) -> dict:
@@ -193,6 +230,7 @@ def _figures(summary: dict, *, where: str) -> dict[str, Any]:
         "floor_late_ticks": floor.get("late_ticks"), "floor_late_us_p99": floor.get("late_us_p99"),
         "floor_late_us_max": floor.get("late_us_max"), "m_hat_final_kg": (runs.get("p_hat_final") or [None])[0],
         "process": t.get("process"), "failed": failed["error"] if failed else None,
+        "before_first_sync": run.get("before_first_sync"), "cyclic_phase": run.get("cyclic_phase"),
     }
     if where == "netns":
         values = list(checks.values())
@@ -205,23 +243,54 @@ def _figures(summary: dict, *, where: str) -> dict[str, Any]:
     return fig
 
 
-def realtime_1khz(seconds: float, floor_s: float, *, rt_priority: int | None = 10) -> dict[str, Any]:
-    """The real-time run (see the module docstring), through tools/netns-run when it can."""
+def _in_namespace(variants: dict[str, dict], seconds: float, floor_s: float, tmp: Path) -> dict[str, dict] | None:
+    """Each variant's summary, run in one private namespace (None: no namespace could be made)."""
+    spec = tmp / "variants.json"
+    spec.write_text(json.dumps({"variants": variants, "seconds": seconds, "floor_s": floor_s, "out": str(tmp)}))
+    if os.environ.get("NETNS_RUN") == "1":  # already inside one
+        return _inside(spec)
+    if not NETNS_RUN.exists():
+        return None
+    cmd = [str(NETNS_RUN), "--timeout", str(int(len(variants) * (seconds + floor_s + 60) + 60)), "--",
+           sys.executable, "-m", "hilbridge.benchmarks.realtime", "--inside", str(spec)]
+    rc = subprocess.run(cmd, stdin=subprocess.DEVNULL).returncode
+    if rc == 77:
+        return None
+    if rc != 0:
+        raise RuntimeError(f"{NETNS_RUN.name} failed (exit {rc})")
+    return json.loads((tmp / "results.json").read_text())
+
+
+def _inside(spec_path: Path) -> dict[str, dict]:
+    spec = json.loads(spec_path.read_text())
+    out = Path(spec["out"])
+    results = {}
+    for k, (name, v) in enumerate(spec["variants"].items()):
+        print(f"[bench] realtime: {name}", file=sys.stderr, flush=True)
+        results[name] = _run_pair(out / f"run{k}", spec["seconds"], spec["floor_s"], fw_args=v["fw"],
+                                  hb_args=v["hb"], spin_s=v["spin_s"])
+    (out / "results.json").write_text(json.dumps(results))
+    return results
+
+
+def realtime_1khz(seconds: float, floor_s: float) -> dict[str, Any]:
+    """The real-time run with every means (see the module docstring), through tools/netns-run when it can."""
     with tempfile.TemporaryDirectory(prefix="hilbridge-rt-") as tmp:
-        out = Path(tmp)
-        if os.environ.get("NETNS_RUN") == "1":  # already inside a namespace
-            return _figures(_run_pair(out, seconds, floor_s, rt_priority), where="netns")
-        if NETNS_RUN.exists():
-            result = out / "result.json"
-            cmd = [str(NETNS_RUN), "--timeout", str(int(seconds + floor_s + 120)), "--", sys.executable, "-m",
-                   "hilbridge.benchmarks.realtime", "--inside", str(out / "run"), "--seconds", f"{seconds:g}",
-                   "--floor-s", f"{floor_s:g}", "--rt-priority", str(rt_priority or 0), "--result", str(result)]
-            rc = subprocess.run(cmd, stdin=subprocess.DEVNULL).returncode
-            if rc == 0 and result.exists():
-                return _figures(json.loads(result.read_text()), where="netns")
-            if rc != 77:
-                raise RuntimeError(f"{NETNS_RUN.name} failed (exit {rc})")
-        return _figures(_in_process(out / "run", seconds, floor_s), where="in-process")
+        results = _in_namespace({"all means": MEANS_ALL}, seconds, floor_s, Path(tmp))
+        if results is not None:
+            return _figures(results["all means"], where="netns")
+        return _figures(_in_process(Path(tmp) / "run", seconds, floor_s), where="in-process")
+
+
+def means(seconds: float = 5.0, floor_s: float = 2.0) -> dict[str, Any]:
+    """What each means bought: the real-time run once per step of :data:`MEANS_STEPS` (each with
+    the steps before it), in one namespace, one after the other; per step the figures of
+    :func:`realtime_1khz` (and that run's own floor)."""
+    with tempfile.TemporaryDirectory(prefix="hilbridge-rt-") as tmp:
+        results = _in_namespace(dict(MEANS_STEPS), seconds, floor_s, Path(tmp))
+        if results is None:
+            return {"note": "no private network namespace here: the means are measured between two processes"}
+        return {name: _figures(summary, where="netns") for name, summary in results.items()}
 
 
 def measure(quick: bool = False) -> dict[str, Any]:
@@ -239,22 +308,20 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m hilbridge.benchmarks.realtime", description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="5 s of real time instead of 60 s")
     ap.add_argument("--json", metavar="FILE", help="also write the figures to FILE")
-    ap.add_argument("--part", choices=["all", "master", "realtime"], default="all")
-    # the second stage, inside the namespace (used by realtime_1khz)
+    ap.add_argument("--part", choices=["all", "master", "realtime", "means"], default="all",
+                    help="one part only; 'means': the real-time run once per means added (not in 'all')")
+    # the second stage, inside the namespace (used by realtime_1khz and means)
     ap.add_argument("--inside", help=argparse.SUPPRESS)
-    ap.add_argument("--seconds", type=float, default=5.0, help=argparse.SUPPRESS)
-    ap.add_argument("--floor-s", type=float, default=2.0, help=argparse.SUPPRESS)
-    ap.add_argument("--rt-priority", type=int, default=10, help=argparse.SUPPRESS)
-    ap.add_argument("--result", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.inside:
-        summary = _run_pair(Path(args.inside), args.seconds, args.floor_s, args.rt_priority or None)
-        Path(args.result).write_text(json.dumps(summary))
+        _inside(Path(args.inside))
         return 0
     if args.part == "master":
         figures: dict[str, Any] = {"master_cycle_us": master_cycle(5000 if args.quick else 20000)}
     elif args.part == "realtime":
         figures = {"realtime_1khz": realtime_1khz(5.0 if args.quick else 60.0, 2.0 if args.quick else 5.0)}
+    elif args.part == "means":
+        figures = {"realtime_means": means(5.0 if args.quick else 20.0, 2.0 if args.quick else 5.0)}
     else:
         figures = measure(args.quick)
     text = json.dumps(figures, indent=2)

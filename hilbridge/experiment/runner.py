@@ -10,6 +10,7 @@ SYNC).
 from __future__ import annotations
 
 import gc
+import resource
 import sys
 import time
 from dataclasses import dataclass, field, replace
@@ -140,10 +141,15 @@ def run_law(cfg: HilConfig, robot: RobotModel, law: str, link: DriveLink, traj: 
                     q=np.full((N, n), np.nan), s=np.full((N, n), np.nan), tau=np.full((N, n), np.nan),
                     tau_m=np.full((N, n), np.nan), p_hat=np.full((N, m), np.nan))
     prepare = getattr(link, "prepare", None)
+    realtime = getattr(link, "realtime", False)
+    w0 = time.perf_counter()
     if prepare is not None:
         prepare(N)
-    if getattr(link, "realtime", False):
+    w1 = time.perf_counter()
+    if realtime:
         _warm_up(params, state, q_d[0], Desired(q_d[0], v_d[0], a_d[0]))
+    w2 = time.perf_counter()
+    watch = _CyclicWatch() if realtime else None
     clamped = dclamped = adapting = stale = 0
     last_cmd = DriveCommands(np.zeros(n))
     k = 0
@@ -152,6 +158,8 @@ def run_law(cfg: HilConfig, robot: RobotModel, law: str, link: DriveLink, traj: 
     # held (numpy, pinocchio, python-can objects), long enough to starve the master's heartbeat
     # thread; the little garbage of the set-up frozen with the rest costs nothing
     gc.freeze()
+    if watch is not None:
+        watch.start()
     t0 = time.perf_counter()
     try:
         while k < N:
@@ -199,12 +207,52 @@ def run_law(cfg: HilConfig, robot: RobotModel, law: str, link: DriveLink, traj: 
         err.hilbridge_partial = rec  # type: ignore[attr-defined]  # pickled with the exception
         raise
     finally:
+        if watch is not None:
+            watch.stop()
         gc.unfreeze()
         rec.torque_clamped, rec.desired_clamped, rec.adapting_cycles = clamped, dclamped, adapting
         rec.stale_cycles = stale
         rec.wall_time_s = time.perf_counter() - t0
         rec.link_stats = link.stats()
+        if watch is not None and "timing" in rec.link_stats:
+            rec.link_stats["timing"]["before_first_sync"] = {
+                "prepare_ms": round((w1 - w0) * 1e3, 3), "control_warm_up_ms": round((w2 - w1) * 1e3, 3)}
+            rec.link_stats["timing"]["cyclic_phase"] = watch.summary()
     return rec
+
+
+class _CyclicWatch:
+    """What the process did in the cyclic phase that a real-time loop must not: garbage
+    collections (count per generation, the longest pause) and page faults (minor, major)."""
+
+    def __init__(self) -> None:
+        self.collections = [0, 0, 0]
+        self.longest_pause_s = 0.0
+        self._t = 0.0
+        self._faults = (0, 0)
+
+    def _on_gc(self, phase: str, info: dict) -> None:
+        if phase == "start":
+            self._t = time.perf_counter()
+        else:
+            self.collections[info["generation"]] += 1
+            self.longest_pause_s = max(self.longest_pause_s, time.perf_counter() - self._t)
+
+    def start(self) -> None:
+        usage = resource.getrusage(resource.RUSAGE_SELF)
+        self._faults = (usage.ru_minflt, usage.ru_majflt)
+        gc.callbacks.append(self._on_gc)
+
+    def stop(self) -> None:
+        if self._on_gc in gc.callbacks:
+            gc.callbacks.remove(self._on_gc)
+        usage = resource.getrusage(resource.RUSAGE_SELF)
+        self._faults = (usage.ru_minflt - self._faults[0], usage.ru_majflt - self._faults[1])
+
+    def summary(self) -> dict:
+        return {"gc_collections_per_generation": list(self.collections),
+                "gc_longest_pause_ms": round(self.longest_pause_s * 1e3, 3),
+                "minor_page_faults": self._faults[0], "major_page_faults": self._faults[1]}
 
 
 def _warm_up(params, state, q0: np.ndarray, desired: Desired) -> None:
