@@ -283,9 +283,10 @@ class BusConfig:
     Generous on purpose: in lockstep nothing is late by design, a miss means a lost frame or a
     stalled peer (a loaded CI machine under User-Mode Linux can pause a process for tens of ms)."""
     realtime_deadline_s: float | None = None
-    """Realtime: how long after SYNC the master waits for the TPDOs (s); None: 0.7 of the period.
-    The RPDOs computed from them must still reach the drives before the next SYNC, so the
-    deadline plus the control step and the send must fit the period."""
+    """Realtime: how long after SYNC the master waits for the TPDOs (s); None: 0.8 of the period.
+    The RPDOs computed from them are sent before the next SYNC (in order, so the drives have them
+    at that SYNC): the deadline plus the control step and the send must fit the period, or the
+    next SYNC is late."""
     max_consecutive_misses: int = 3
     """The miss policy in cycles. A cycle in which a joint's TPDOs did not all arrive (by
     ``tpdo_deadline_s`` in lockstep, ``realtime_deadline_s`` in realtime) is stale: the

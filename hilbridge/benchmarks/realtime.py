@@ -219,13 +219,15 @@ def _figures(summary: dict, *, where: str) -> dict[str, Any]:
     late = run.get("sync_late_us") or {}
     tpdo = run.get("tpdo_after_sync_us") or {}
     cpu = run.get("master_cpu_us") or {}
+    rpdo = run.get("rpdo_after_sync_us") or {}
     checks = {c["check"]: c["passed"] for c in t.get("checks", {}).get("adaptive", [])}
     fig: dict[str, Any] = {
         "where": where, "cycles": cycles, "missed": missed, "late_syncs": run.get("late_syncs"),
         "skipped_ticks": run.get("skipped_ticks"), "stale_cycles": run.get("stale_cycles"),
         "sync_late_us_p50": late.get("p50"), "sync_late_us_p99": late.get("p99"), "sync_late_us_max": late.get("max"),
         "tpdo_after_sync_us_p50": tpdo.get("p50"), "tpdo_after_sync_us_p99": tpdo.get("p99"),
-        "tpdo_after_sync_us_max": tpdo.get("max"), "master_cpu_us_p50": cpu.get("p50"),
+        "tpdo_after_sync_us_max": tpdo.get("max"), "rpdo_after_sync_us_p50": rpdo.get("p50"),
+        "rpdo_after_sync_us_p99": rpdo.get("p99"), "master_cpu_us_p50": cpu.get("p50"),
         "master_cpu_us_p99": cpu.get("p99"), "floor_ticks": floor.get("ticks"),
         "floor_late_ticks": floor.get("late_ticks"), "floor_late_us_p99": floor.get("late_us_p99"),
         "floor_late_us_max": floor.get("late_us_max"), "m_hat_final_kg": (runs.get("p_hat_final") or [None])[0],

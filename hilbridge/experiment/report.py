@@ -53,11 +53,11 @@ def timing_section(summary: dict) -> list[str]:
                      f"{floor['late_us_p50']:.0f} / {floor['late_us_p99']:.0f} / {floor['late_us_max']:.0f}.")
     if t.get("process"):
         lines.append(f"Process: {', '.join(t['process'])}.")
-    lines += ["", "| run | SYNC late | TPDOs after SYNC | master CPU per cycle | late SYNCs | skipped ticks | stale cycles |",
-              "|---|---|---|---|---|---|---|"]
+    lines += ["", "| run | SYNC late | TPDOs after SYNC | RPDOs after SYNC | master CPU per cycle | late SYNCs | "
+              "skipped ticks | stale cycles |", "|---|---|---|---|---|---|---|---|"]
     for law, r in t.get("runs", {}).items():
         lines.append(f"| {law} | {_fmt(r.get('sync_late_us'))} | {_fmt(r.get('tpdo_after_sync_us'))} | "
-                     f"{_fmt(r.get('master_cpu_us'))} | {r.get('late_syncs', 0)} | {r.get('skipped_ticks', 0)} | "
+                     f"{_fmt(r.get('rpdo_after_sync_us'))} | {_fmt(r.get('master_cpu_us'))} | {r.get('late_syncs', 0)} | {r.get('skipped_ticks', 0)} | "
                      f"{r.get('stale_cycles', 0)} |")
     for law, checks in t.get("checks", {}).items():
         for c in checks:

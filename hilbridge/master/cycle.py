@@ -132,9 +132,10 @@ class CyclicExchange:
         clock: the clock of the ticks and stamps (s); ``time.perf_counter``.
     """
 
-    #: realtime: the default TPDO deadline after the SYNC, as a fraction of the period (the RPDOs
-    #: computed from the TPDOs must still reach the drives before the next SYNC)
-    REALTIME_DEADLINE = 0.7
+    #: realtime: the default TPDO deadline after the SYNC, as a fraction of the period. The RPDOs
+    #: computed from the TPDOs leave before the next SYNC (this thread sends both, in order, so a
+    #: drive always has them at that SYNC); the control step and the send must fit the rest.
+    REALTIME_DEADLINE = 0.8
 
     def __init__(
         self,
@@ -310,6 +311,8 @@ class CyclicExchange:
         polling = network.paused
         realtime = self.mode == ClockMode.REALTIME
         timing = self.timing
+        if realtime:
+            network.flush()  # the log of the previous cycle (see send_commands)
         if polling:
             if realtime:
                 self._wait_for_tick_polling()
@@ -441,9 +444,13 @@ class CyclicExchange:
         send = self.network.send
         for cob, data in zip(self._rpdo_cobs, datas):
             send(Frame(cob, data))
-        self.network.flush()  # the log is complete up to this cycle, whatever happens next
+        if self.mode == ClockMode.LOCKSTEP:
+            self.network.flush()  # the log is complete up to this cycle, whatever happens next
+        # realtime: the flush (a write) is done while waiting for the next tick, off the path
+        # from the TPDOs to the RPDOs; still before anything else is sent or received
         if timing is not None and self._cpu_row >= 0:
             timing.cpu_s[self._cpu_row] += time.thread_time() - cpu0
+            timing.rpdo_after_sync_s[self._cpu_row] = self._clock() - self._t_prev_sync  # type: ignore[operator]
             self._cpu_row = -1
 
     def exchange(self, commands: DriveCommands | None) -> DriveMeasurements:

@@ -11,6 +11,7 @@ the frames (a late TPDO lands after the SYNC it was late for, live and in the re
 
 from __future__ import annotations
 
+import copy
 import os
 from pathlib import Path
 
@@ -29,6 +30,7 @@ class FrameRecorder:
         self.path = Path(path)
         self._writer = can.CanutilsLogWriter(self.path, channel=channel)
         self._closed = False
+        self._pending: list[tuple[can.Message, float]] = []
         self.frames_written = 0
 
     @property
@@ -36,20 +38,39 @@ class FrameRecorder:
         return self._closed
 
     def write(self, msg: can.Message) -> None:
-        """Append one message (``msg.is_rx`` says R or T). Ignored once the recorder is closed."""
+        """Append one message (``msg.is_rx`` says R or T). Ignored once the recorder is closed.
+
+        The line is formatted at the next :meth:`flush` (the messages are kept in order until
+        then): formatting costs several µs a frame, and the cycle flushes once per cycle where it
+        has time (realtime: while it waits for the next tick), not on its way from the TPDOs to
+        the RPDOs. The message must not be changed after it is written but for its timestamp
+        (kept here: python-can's periodic task sends one message object again and again).
+        """
         if self._closed:
             return
-        self._writer.on_message_received(msg)
-        self.frames_written += 1
+        self._pending.append((msg, msg.timestamp))
 
     def flush(self) -> None:
-        """Push written lines to the OS so that a crash after this call loses nothing before it."""
-        if not self._closed:
-            self._writer.file.flush()
-
-    def close(self) -> None:
-        """Flush and close the file; idempotent."""
+        """Write the lines of the messages written so far and push them to the OS, so that a crash
+        after this call loses nothing before it."""
         if self._closed:
             return
+        self._write_pending()
+        self._writer.file.flush()
+
+    def _write_pending(self) -> None:
+        pending, self._pending = self._pending, []
+        for msg, stamp in pending:
+            if msg.timestamp != stamp:  # sent again since: python-can's periodic task reuses its message
+                msg = copy.copy(msg)
+                msg.timestamp = stamp
+            self._writer.on_message_received(msg)
+        self.frames_written += len(pending)
+
+    def close(self) -> None:
+        """Write what is pending, flush and close the file; idempotent."""
+        if self._closed:
+            return
+        self._write_pending()
         self._closed = True
         self._writer.stop()

@@ -1,7 +1,7 @@
 """Per-cycle timing of the cyclic exchange, in arrays allocated before the first SYNC.
 
 One row per cycle: how late the SYNC left after its tick (realtime), how long after the SYNC the
-last TPDO of the cycle came (NaN where one was missing), and the CPU time of the master's own
+last TPDO of the cycle came (NaN where one was missing) and the RPDOs left, and the CPU time of the master's own
 work in the cycle (``time.thread_time`` around the SYNC, the collection and decode, and around
 the RPDO encode and send; the wait for the tick and the controller are not in it). Writing a row
 is a few float stores: nothing is allocated in the cyclic phase, and a run longer than the
@@ -28,18 +28,21 @@ class CycleTiming:
     Attributes:
         sync_late_s: SYNC sent after its tick (NaN in lockstep: there is no tick).
         tpdo_after_sync_s: the last TPDO of the cycle after its SYNC (NaN: incomplete cycle).
+        rpdo_after_sync_s: the cycle's RPDOs sent after its SYNC (the path through the controller:
+            past the period, the next SYNC is late).
         cpu_s: CPU time of the master's work in the cycle.
         n: rows written.
         dropped: cycles past the capacity (not kept).
     """
 
-    __slots__ = ("sync_late_s", "tpdo_after_sync_s", "cpu_s", "n", "dropped", "capacity")
+    __slots__ = ("sync_late_s", "tpdo_after_sync_s", "rpdo_after_sync_s", "cpu_s", "n", "dropped", "capacity")
 
     def __init__(self, capacity: int):
         self.capacity = max(int(capacity), 0)
         # full(), not empty(): every page is touched now, not at the first store of the cyclic phase
         self.sync_late_s = np.full(self.capacity, math.nan)
         self.tpdo_after_sync_s = np.full(self.capacity, math.nan)
+        self.rpdo_after_sync_s = np.full(self.capacity, math.nan)
         self.cpu_s = np.full(self.capacity, math.nan)
         self.n = 0
         self.dropped = 0
@@ -50,6 +53,7 @@ class CycleTiming:
         return {"cycles_timed": n, "cycles_not_timed": self.dropped,
                 "sync_late_us": _us(self.sync_late_s[:n]),
                 "tpdo_after_sync_us": _us(self.tpdo_after_sync_s[:n]),
+                "rpdo_after_sync_us": _us(self.rpdo_after_sync_s[:n]),
                 "master_cpu_us": _us(self.cpu_s[:n])}
 
 
