@@ -311,8 +311,6 @@ class CyclicExchange:
         polling = network.paused
         realtime = self.mode == ClockMode.REALTIME
         timing = self.timing
-        if realtime:
-            network.flush()  # the log of the previous cycle (see send_commands)
         if polling:
             if realtime:
                 self._wait_for_tick_polling()
@@ -331,6 +329,8 @@ class CyclicExchange:
         clock = self._clock
         t_sync = clock()
         self._cycle += 1
+        if realtime:
+            network.flush()  # the log up to this SYNC (see send_commands), while the drives answer
         if polling:
             self._collect_polling(t_sync + wait, wait)
         else:
@@ -446,8 +446,9 @@ class CyclicExchange:
             send(Frame(cob, data))
         if self.mode == ClockMode.LOCKSTEP:
             self.network.flush()  # the log is complete up to this cycle, whatever happens next
-        # realtime: the flush (a write) is done while waiting for the next tick, off the path
-        # from the TPDOs to the RPDOs; still before anything else is sent or received
+        # realtime: the flush (the lines formatted, a write) is done right after the next SYNC,
+        # while the drives work on their answer: off the path from the TPDOs to the RPDOs and
+        # off the path to the next tick
         if timing is not None and self._cpu_row >= 0:
             timing.cpu_s[self._cpu_row] += time.thread_time() - cpu0
             timing.rpdo_after_sync_s[self._cpu_row] = self._clock() - self._t_prev_sync  # type: ignore[operator]

@@ -42,8 +42,8 @@ class FrameRecorder:
 
         The line is formatted at the next :meth:`flush` (the messages are kept in order until
         then): formatting costs several µs a frame, and the cycle flushes once per cycle where it
-        has time (realtime: while it waits for the next tick), not on its way from the TPDOs to
-        the RPDOs. The message must not be changed after it is written but for its timestamp
+        has time (realtime: right after the SYNC, while the drives answer), not on its way from
+        the TPDOs to the RPDOs. The message must not be changed after it is written but for its timestamp
         (kept here: python-can's periodic task sends one message object again and again).
         """
         if self._closed:
