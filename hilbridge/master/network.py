@@ -358,8 +358,8 @@ class Network:
         # python-can calls this right before each periodic send; stamp it like a send
         msg.timestamp = time.time()
         with self._lock:
-            if self.own_echo is not None:
-                self.own_echo.sent(msg.arbitration_id, bytes(msg.data))
+            if self.own_echo is not None:  # python-can sends it after this returns, outside our lock
+                self.own_echo.sent_unordered(msg.arbitration_id, bytes(msg.data))
             self.counters.sent += 1
             if self.recorder is not None:
                 self.recorder.write(msg)

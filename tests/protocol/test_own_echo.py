@@ -59,3 +59,22 @@ def test_nothing_pending_takes_nothing():
 def test_max_pending_must_be_positive():
     with pytest.raises(ConfigError, match="max_pending"):
         OwnEcho(max_pending=0)
+
+
+def test_a_frame_sent_outside_the_order_is_recognised_wherever_its_copy_comes():
+    # the master's heartbeat: registered by python-can's periodic task, sent after a SYNC that
+    # was registered later, so its copy comes second
+    e = OwnEcho()
+    e.sent_unordered(0x77F, b"\x05")
+    e.sent(0x80, b"")
+    assert len(e) == 2
+    assert e.take(0x80, b"") and e.take(0x77F, bytearray(b"\x05"))
+    assert (e.dropped, e.lost, len(e)) == (2, 0, 0), "the SYNC's copy did not make the heartbeat lost"
+    assert not e.take(0x77F, b"\x05"), "one copy per frame sent"
+
+
+def test_unordered_copies_expected_are_bounded():
+    e = OwnEcho()
+    for _ in range(100):
+        e.sent_unordered(0x77F, b"\x05")
+    assert len(e) == 8
