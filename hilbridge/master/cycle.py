@@ -199,7 +199,7 @@ class CyclicExchange:
             self._cobs = cobs
             for k, cob in enumerate(cobs):
                 self.network.subscribe(cob, self._on_tpdo)
-                self.network.route_fast(cob, self._on_tpdo_polled)
+                self.network.route_fast(cob, self._store)  # polling: on the cycle's own thread, no lock
         self._slot_of = {cob: k for k, cob in enumerate(cobs)}
         self._slots: list[bytes | bytearray | None] = [None] * len(cobs)
         self._no_slots = (None,) * len(cobs)
@@ -230,10 +230,6 @@ class CyclicExchange:
         with self._lock:
             self._store(frame.cob_id, frame.data)
 
-    def _on_tpdo_polled(self, cob_id: int, data: bytes | bytearray) -> None:
-        # polling mode: the network's fast route, on the cycle's own thread (no lock needed)
-        self._store(cob_id, data)
-
     def _store(self, cob_id: int, data: bytes | bytearray) -> None:
         if not self._open:
             self.counters.late_tpdos += 1
@@ -247,12 +243,16 @@ class CyclicExchange:
 
     def _open_window(self) -> None:
         # runs under the network lock right before the SYNC leaves: no TPDO can slip in between
+        if self.network.paused:  # polling: only this thread stores TPDOs
+            self._slots[:] = self._no_slots
+            self._n_in = 0
+            self._open = True
+            return
         with self._lock:
             self._slots[:] = self._no_slots
             self._n_in = 0
             self._open = True
-            if not self.network.paused:
-                self._all_in.clear()
+            self._all_in.clear()
 
     #: polling mode: at most this many queued frames are dispatched before a SYNC (bounds a flood)
     MAX_DRAIN = 256
