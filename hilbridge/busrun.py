@@ -57,7 +57,7 @@ def master_config(cfg: HilConfig) -> MasterConfig:
     bring = BringUpConfig(node_ids=cfg.node_ids, vendor_id=vendor, product_code=product,
                           torque_limits_nm=tuple(float(j.torque_limit_nm) for j in cfg.robot.joints),
                           master_id=b.master_node_id, master_heartbeat_s=b.heartbeat_period_s,
-                          consumer_time_s=max(4 * b.heartbeat_period_s, 0.2))
+                          consumer_time_s=b.heartbeat_timeout_s)
     mode = ClockMode.LOCKSTEP if b.clock == "lockstep" else ClockMode.REALTIME
     return MasterConfig(bringup=bring, period_s=cfg.control.period_s, mode=mode,
                         deadline_s=b.tpdo_deadline_s if mode == ClockMode.LOCKSTEP else b.realtime_deadline_s,

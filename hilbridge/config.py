@@ -308,6 +308,12 @@ class BusConfig:
     """Realtime: the master sleeps (receiving) until this long before each tick, then spins on the
     clock to it (s); a sleep alone wakes 50-100 us late on a shared machine. 0: sleep only."""
     heartbeat_period_s: float = 0.1
+    """Period of the master's heartbeat (0x700 + master node id), s."""
+    heartbeat_timeout_s: float = 1.0
+    """The drives' heartbeat consumer time for the master (0x1016), s: a drive that hears no
+    master heartbeat this long reacts as 0x6007 says (quick stop). 1 s because whole-process
+    stalls of 0.2-0.25 s were measured on shared machines (a consumer time of 0.4 s stopped runs
+    there with HEARTBEAT_LOST); a real cell may want it shorter. Must exceed the period."""
     pdo: PdoLayoutConfig = field(default_factory=PdoLayoutConfig)
 
     def _validate(self) -> None:
@@ -323,6 +329,10 @@ class BusConfig:
         if self.realtime_deadline_s is not None:
             _positive("realtime_deadline_s", self.realtime_deadline_s)
         _nonnegative("spin_s", self.spin_s)
+        _positive("heartbeat_period_s", self.heartbeat_period_s)
+        if not self.heartbeat_timeout_s > self.heartbeat_period_s:
+            raise ValueError(f"heartbeat_timeout_s must exceed heartbeat_period_s ({self.heartbeat_period_s} s), "
+                             f"got {self.heartbeat_timeout_s}")
 
 
 @dataclass(frozen=True)
