@@ -38,6 +38,7 @@ def _make_host_class():
                     and msg.data[0] == 0x81 and msg.data[1] == 0):
                 with self._plant_lock:
                     self._reset_plant()
+                self.hold_plant()  # realtime: at rest until the master's first SYNC, as after a power cycle
                 self.plant_resets += 1
             super()._on_message(msg)
 

@@ -106,7 +106,8 @@ class DriveHost:
     def __init__(self, bus: can.BusABC, plant: PlantPort, node_ids: Sequence[int], period_s: float, *,
                  clock: Literal["lockstep", "realtime"] = "lockstep", od_path: str | Path | None = None,
                  log: logging.Logger | None = None, layout: Mapping[int, pdo.NodePdos] | None = None,
-                 tick_s: float | None = 0.002, time_fn: Callable[[], float] = time.monotonic):
+                 tick_s: float | None = 0.002, time_fn: Callable[[], float] = time.monotonic,
+                 hold_until_sync: bool = True):
         if clock not in ("lockstep", "realtime"):
             raise ConfigError(f"clock must be 'lockstep' or 'realtime', got {clock!r}", key="clock")
         if period_s <= 0:
@@ -137,6 +138,10 @@ class DriveHost:
         # realtime plant steps at t0 + k * period_s (time_fn), counted, not summed: no drift
         self._plant_t0_s: float | None = None
         self._plant_k = 0
+        # realtime: the plant is held at rest (a braked arm) from start, and from hold_plant(),
+        # until the next SYNC; otherwise it falls under gravity with zero torque during bring-up
+        self.hold_until_sync = hold_until_sync
+        self._plant_held = False
         self.faults = FaultHooks(self.node_ids, self._source_of, wake=self._wake.set)
         # udp_multicast hands every sender its own frames back: recognised and dropped uncounted
         self.own_echo: OwnEcho | None = OwnEcho() if isinstance(bus, UdpMulticastBus) else None
@@ -153,6 +158,7 @@ class DriveHost:
                 self._send(node.boot(now), now)
         if self.clock == "realtime":
             self._plant_t0_s, self._plant_k = now, 0
+            self._plant_held = self.hold_until_sync
         self._rx = threading.Thread(target=self._rx_loop, name="drive-rx", daemon=True)
         self._rx.start()
         if self.tick_s is not None:
@@ -299,6 +305,9 @@ class DriveHost:
 
     def _sync(self, now: float) -> None:
         self.counters.syncs += 1
+        if self._plant_held:  # brakes off: the first step one period after this SYNC
+            self._plant_t0_s, self._plant_k = now, 1
+            self._plant_held = False
         samples: list[JointSample | None] = [None] * len(self.node_ids)
         try:
             with self._plant_lock:
@@ -367,12 +376,21 @@ class DriveHost:
             self.counters.plant_errors += 1
             self._error(f"plant.advance() failed: {err!r}")
 
+    def hold_plant(self) -> None:
+        """Realtime: hold the plant at rest until the next SYNC (brakes on: what a reset of the
+        drives means for the arm). A no-op in lockstep, where the plant moves only on SYNC."""
+        if self.clock == "realtime" and self.hold_until_sync:
+            self._plant_held = True
+
     def _plant_steps_due(self, now: float, *, catch_up: bool = False) -> int:
         """Realtime: how many plant steps are due at ``now`` (steps at t0 + k * period_s, the
         first at start). The plant thread, far behind (over 10 periods): one step, counted as an
         overrun, and the schedule restarts from now rather than catching up; ``tick()`` on a
         caller's clock (``catch_up``) makes every step due, since the caller chose the time."""
         assert self._plant_t0_s is not None
+        if self._plant_held:  # braked: no step, and the schedule starts again at the SYNC
+            self._plant_t0_s, self._plant_k = now, 1
+            return 0
         due = int((now - self._plant_t0_s) // self.period_s) + 1 - self._plant_k
         if due > 10 and not catch_up:
             self.counters.overruns += 1

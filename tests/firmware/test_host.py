@@ -204,7 +204,8 @@ def test_realtime_clock_advances_without_sync(make_bus, clock):
     drive_bus, master_bus = make_bus(), make_bus()
     plant = FakePlant(3)
     period_s = 0.002
-    with DriveHost(drive_bus, plant, NODES, period_s, clock="realtime", tick_s=None, time_fn=clock) as host:
+    with DriveHost(drive_bus, plant, NODES, period_s, clock="realtime", tick_s=None, time_fn=clock,
+                   hold_until_sync=False) as host:
         t0 = clock.now_s
         peer = Peer(master_bus)
         assert plant.advances == []  # steps only in tick() without the plant thread
@@ -227,6 +228,40 @@ def test_realtime_clock_advances_without_sync(make_bus, clock):
     master_bus.shutdown()
 
 
+def test_realtime_plant_held_until_the_first_sync(make_bus, clock):
+    """Realtime: from start (and from hold_plant(), what a reset of the drives does) the plant is
+    held at rest until the next SYNC, like a braked arm; then it steps a period after the SYNC."""
+    drive_bus, master_bus = make_bus(), make_bus()
+    plant = FakePlant(3)
+    period_s = 0.002
+    with DriveHost(drive_bus, plant, NODES, period_s, clock="realtime", tick_s=None, time_fn=clock) as host:
+        peer = Peer(master_bus)
+        clock.advance(0.5)  # bring-up takes a while: the arm must not fall meanwhile
+        host.tick()
+        assert plant.advances == []
+        peer.send(codec.encode_sync())
+        peer.settle()
+        t_sync = clock.now_s
+        clock.set(t_sync + 0.5 * period_s)
+        host.tick()
+        assert plant.advances == []  # the first step is one period after the SYNC
+        clock.set(t_sync + 10.5 * period_s)
+        host.tick()
+        assert len(plant.advances) == 10
+        host.hold_plant()
+        clock.advance(0.1)
+        host.tick()
+        assert len(plant.advances) == 10  # held again until the next SYNC
+        peer.send(codec.encode_sync())
+        peer.settle()
+        t_sync = clock.now_s
+        clock.set(t_sync + 3.5 * period_s)
+        host.tick()
+        assert len(plant.advances) == 13
+    drive_bus.shutdown()
+    master_bus.shutdown()
+
+
 def wait_until(cond, what: str) -> None:
     """A bounded wait for something a thread must do (fails after WAIT_S, measures nothing)."""
     done = threading.Event()
@@ -243,7 +278,8 @@ def test_realtime_plant_thread_skips_when_far_behind(make_bus, clock):
     drive_bus = make_bus()
     plant = FakePlant(3)
     period_s = 0.002
-    with DriveHost(drive_bus, plant, NODES, period_s, clock="realtime", time_fn=clock) as host:
+    with DriveHost(drive_bus, plant, NODES, period_s, clock="realtime", time_fn=clock,
+                   hold_until_sync=False) as host:
         wait_until(lambda: len(plant.advances) == 1, "the first step at start")
         clock.advance(1.0)
         wait_until(lambda: host.counters.overruns == 1, "the overrun")
