@@ -1,5 +1,5 @@
 # Joints 2 and 4 of the DLR light-weight robot in the vertical plane, with an unknown 5.1 kg load:
-# the experiment of section 6 of the paper (../shared/paper). Every number: source or "assumed".
+# the experiment of section 6 of the paper (README.md). Every number: source or "assumed".
 # Frames: joint axes along z; each link points along its joint frame's x; the world x axis points
 # up, so q = 0 is the outstretched (upright) configuration of the paper and gravity is along -x.
 robot:
@@ -7,7 +7,7 @@ robot:
   gravity_m_per_s2: [-9.81, 0.0, 0.0]
   joints:
     - name: joint2
-      stiffness_nm_per_rad: 1.0e4        # assumed: order of harmonic-drive joints with torque sensors (NOTES.md)
+      stiffness_nm_per_rad: 1.0e4        # assumed: order of harmonic-drive joints with torque sensors
       motor_inertia_kg_m2: 4.447         # 1.737109e-4 kg m^2 rotor (iiwa7 SDF drake:rotor_inertia) * 160^2
       gear_ratio: 160                    # Ott 2008, Table A.2 (via RobotLocomotion/models iiwa_description/README.md)
       torque_limit_nm: 176               # LWR4+, CentroEPiaggio/kuka-lwr kuka_lwr.urdf.xacro

@@ -17,6 +17,7 @@ import time
 
 import can
 
+from hilbridge import version_line
 from hilbridge import rt
 from hilbridge.busopen import OneLineErrorParser, add_bus_arguments, open_bus, settings_from_namespace
 from hilbridge.errors import HilbridgeError
@@ -47,6 +48,7 @@ def _make_host_class():
 
 def build_parser() -> argparse.ArgumentParser:
     p = OneLineErrorParser(prog="firmware-sim", description=__doc__.split("\n\n")[0])
+    p.add_argument("--version", action="version", version=version_line("firmware-sim"))
     p.add_argument("--config", metavar="FILE", help="robot/experiment config (default configs/lwr2.yaml)")
     p.add_argument("--clock", choices=["lockstep", "realtime"], help="default: bus.clock of the config")
     p.add_argument("--duration-s", type=float, default=0.0, help="stop after this many seconds (0: run until stopped)")

@@ -9,7 +9,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from hilbridge import rt
+from hilbridge import rt, version_line
 from hilbridge.busopen import OneLineErrorParser, add_bus_arguments, settings_from_config, settings_from_namespace
 from hilbridge.errors import HilbridgeError
 
@@ -131,7 +131,7 @@ def cmd_run(args) -> int:
 
 
 def cmd_ka_scan(args) -> int:
-    """Measure the adaptation for several K_a scales (the units question of NOTES.md)."""
+    """Measure the adaptation for several K_a scales (the paper does not state K_a's units; README "Units of K_a")."""
     from hilbridge.experiment.paper import run_experiment
     from hilbridge.experiment.runner import stderr_progress
 
@@ -193,6 +193,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = OneLineErrorParser(prog="hilbridge", description="Hardware-in-the-loop bridge over CAN (CANopen "
                                 "CiA 301/402) for flexible-joint robots: the paper's controllers against "
                                 "emulated or real joint drives. 'hilbridge COMMAND --help' for each command.")
+    p.add_argument("--version", action="version", version=version_line("hilbridge"))
     sub = p.add_subparsers(dest="command", required=True)
 
     d = sub.add_parser("demo", help="run the paper's experiment (baseline, non-adaptive, adaptive) and write "

@@ -108,3 +108,12 @@ def test_firmware_sim_takes_python_can_options_and_the_configs_bus():
     res = _firmware_sim("--duration-s", "0.2", "--status-s", "0")
     assert res.returncode == 0, res.stderr
     assert "on virtual:hilbridge" in res.stderr and "reaches only this process" in res.stderr
+
+
+@pytest.mark.parametrize("prog", ["hilbridge", "firmware-sim"])
+def test_version(prog):
+    import hilbridge
+
+    res = subprocess.run([str(BIN / prog), "--version"], capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.startswith(f"{prog} {hilbridge.__version__} (python-can ")

@@ -50,7 +50,7 @@ def test_claims_can_fail():
 
 
 def test_published_ka_in_si_is_too_slow(tmp_path):
-    """The units question (NOTES.md): the published K_a read in SI barely adapts in one period."""
+    """The units question (README "Units of K_a"): the published K_a read in SI barely adapts in one period."""
     import dataclasses
 
     cfg = load_config()
