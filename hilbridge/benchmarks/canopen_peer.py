@@ -62,6 +62,7 @@ from typing import Any, Literal
 import can
 import numpy as np
 
+from hilbridge.benchmarks.processes import firmware_sim
 from hilbridge.busrun import BusLink, master_config
 from hilbridge.config import HilConfig, load_config
 from hilbridge.control import Desired, initial_state, make_params, step
@@ -345,25 +346,9 @@ def only_loopback() -> bool:
 @contextlib.contextmanager
 def _emulator(port: int) -> Iterator[subprocess.Popen]:
     with tempfile.TemporaryDirectory(prefix="peer-bench-") as tmp:
-        ready, err = Path(tmp) / "ready", Path(tmp) / "stderr"
-        with open(err, "w") as err_file:
-            proc = subprocess.Popen([sys.executable, "-m", "firmware_sim.cli", "--interface", "udp_multicast",
-                                     "--channel", GROUP, "--bus-kwargs", f"port={port}", "--status-s", "0",
-                                     "--ready-file", str(ready)], stdout=subprocess.DEVNULL, stderr=err_file)
-        try:
-            t0 = time.monotonic()
-            while not ready.exists():
-                if proc.poll() is not None or time.monotonic() - t0 > 60:
-                    raise HilbridgeError(f"firmware-sim did not start: {err.read_text()}")
-                time.sleep(0.05)
+        with firmware_sim(["--interface", "udp_multicast", "--channel", GROUP, "--bus-kwargs", f"port={port}",
+                           "--status-s", "0"], Path(tmp) / "stderr", stop_signal=signal.SIGINT) as proc:
             yield proc
-        finally:
-            proc.send_signal(signal.SIGINT)
-            try:
-                proc.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
 
 
 class _Worker:

@@ -51,6 +51,7 @@ from typing import Any
 import can
 import numpy as np
 
+from hilbridge.benchmarks.processes import firmware_sim
 from hilbridge.busrun import BusLink, master_config
 from hilbridge.config import load_config
 from hilbridge.master import Master
@@ -147,7 +148,6 @@ def _run_pair(out: Path, seconds: float, floor_s: float, *, fw_args: list[str], 
     from hilbridge.cli import main as hilbridge_main
 
     out.mkdir(parents=True, exist_ok=True)
-    ready = out / "ready"
     config: list[str] = []
     if spin_s is not None:  # a copy of the default config with bus.spin_s set
         import yaml
@@ -158,25 +158,14 @@ def _run_pair(out: Path, seconds: float, floor_s: float, *, fw_args: list[str], 
         data.setdefault("bus", {})["spin_s"] = spin_s
         (out / "config.yaml").write_text(yaml.safe_dump(data))
         config = ["--config", str(out / "config.yaml")]
-    fw = subprocess.Popen(
-        [sys.executable, "-m", "firmware_sim.cli", "--interface", "udp_multicast", "--channel", GROUP,
-         "--clock", "realtime", "--status-s", "0", "--ready-file", str(ready), *fw_args],
-        stderr=open(out / "firmware-sim.err", "w"))
-    try:
-        t0 = time.monotonic()
-        while not ready.exists():
-            if fw.poll() is not None or time.monotonic() - t0 > 30:
-                raise RuntimeError(f"firmware-sim did not start: {(out / 'firmware-sim.err').read_text()}")
-            time.sleep(0.05)
+    with firmware_sim(["--interface", "udp_multicast", "--channel", GROUP, "--clock", "realtime",
+                       "--status-s", "0", *fw_args], out / "firmware-sim.err", start_timeout_s=30):
         # one trajectory period of `seconds` (quick) or 10 s periods (full): the adaptive law
         period = seconds if seconds < 10 else 10.0
         rc = hilbridge_main(["run", *config, "--interface", "udp_multicast", "--channel", GROUP, "--clock", "realtime",
                              "--laws", "adaptive", "--periods", str(max(1, round(seconds / period))),
                              "--trajectory-period-s", f"{period:g}", "--floor-s", f"{floor_s:g}",
                              *hb_args, "--no-figures", "--out", str(out)])
-    finally:
-        fw.terminate()
-        fw.wait(timeout=10)
     summary = json.loads((out / "summary.json").read_text())
     summary["exit_code"] = rc
     return summary

@@ -168,8 +168,55 @@ def _range_error(mapping: PdoMapping, position: int, value: object) -> ProtocolE
     return ProtocolError(f"value {value} does not fit 0x{e.index:04X}:{e.sub:02X} ({e.bit_length} bits)")
 
 
-def _compile(source: str, namespace: dict[str, Any]) -> dict[str, Any]:
-    """Run the generated ``source`` in ``namespace`` and return it (its functions are in it)."""
+def _source(mapping: PdoMapping, names: Sequence[str], resolutions: Sequence[float | None], *,
+            decode: str, encode: str, saturate: bool) -> str:
+    """The generated decoder ``decode(data)`` and encoder ``encode(values)`` of ``mapping``.
+
+    A field with resolution None is an integer (checked against its range, never clipped); with
+    a resolution it is an SI value (``round(value / resolution)`` as ``scaling.to_raw``, NaN/inf
+    named, clipped to the range with bit k of ``sat``, which the encoder returns if ``saturate``).
+    """
+    fields = _layout(mapping)
+    n, length = len(fields), mapping.byte_length
+    dec = [_extract(e, s) if r is None else f"{_extract(e, s)} * {r!r}" for (e, s), r in zip(fields, resolutions)]
+    lines = [f"def {decode}(data):",
+             f"    if len(data) < {length}:",
+             f"        raise ProtocolError(f'PDO has {{len(data)}} bytes, mapping needs {length}')",
+             "    a = int.from_bytes(data, 'little')",
+             f"    return ({''.join(d + ', ' for d in dec)})",
+             "",
+             f"def {encode}(values):",
+             f"    if len(values) != {n}:",
+             f"        raise ProtocolError(f'mapping has {n} objects, got {{len(values)}} values')"]
+    if saturate:
+        lines.append("    sat = 0")
+    terms = []
+    for k, ((e, shift), r) in enumerate(zip(fields, resolutions)):
+        lo, hi = (-(1 << (e.bit_length - 1)), (1 << (e.bit_length - 1)) - 1) if e.signed else (0, (1 << e.bit_length) - 1)
+        if r is None:  # an integer (raw value, bit field): exact, never clipped
+            lines += [f"    v{k} = int(values[{k}])",
+                      f"    if not {lo} <= v{k} <= {hi}:",
+                      f"        raise range_error(mapping, {k}, v{k})"]
+        else:
+            lines += [f"    x = values[{k}]",
+                      "    try:",
+                      f"        v{k} = round(x / {r!r})",
+                      "    except (ValueError, OverflowError):",
+                      f"        raise NonFiniteSignalError({names[k]!r}, x) from None",
+                      f"    if v{k} > {hi}:",
+                      f"        v{k} = {hi}; sat |= {1 << k}",
+                      f"    elif v{k} < {lo}:",
+                      f"        v{k} = {lo}; sat |= {1 << k}"]
+        masked = f"(v{k} & {(1 << e.bit_length) - 1:#x})"
+        terms.append(f"({masked} << {shift})" if shift else masked)
+    lines.append(f"    return ({' | '.join(terms) or '0'}).to_bytes({length}, 'little'){', sat' if saturate else ''}")
+    return "\n".join(lines) + "\n"
+
+
+def _compile(source: str, mapping: PdoMapping) -> dict[str, Any]:
+    """Run the generated ``source`` and return its namespace (its functions are in it)."""
+    namespace: dict[str, Any] = {"ProtocolError": ProtocolError, "NonFiniteSignalError": NonFiniteSignalError,
+                                 "range_error": _range_error, "mapping": mapping}
     exec(compile(source, "<pdo codec>", "exec"), namespace)  # noqa: S102 - our own generated code
     return namespace
 
@@ -178,28 +225,9 @@ def _compile(source: str, namespace: dict[str, Any]) -> dict[str, Any]:
 def compile_codec(mapping: PdoMapping) -> PdoCodec:
     """The codec of ``mapping`` (cached: a mapping is compiled once per process)."""
     fields = _layout(mapping)
-    n, length = len(fields), mapping.byte_length
-    lines = ["def unpack(data):",
-             f"    if len(data) < {length}:",
-             f"        raise ProtocolError(f'PDO has {{len(data)}} bytes, mapping needs {length}')",
-             "    a = int.from_bytes(data, 'little')",
-             f"    return ({''.join(_extract(e, s) + ', ' for e, s in fields)})",
-             "",
-             "def pack(values):",
-             f"    if len(values) != {n}:",
-             f"        raise ProtocolError(f'mapping has {n} objects, got {{len(values)}} values')"]
-    terms = []
-    for k, (e, shift) in enumerate(fields):
-        lo, hi = (-(1 << (e.bit_length - 1)), (1 << (e.bit_length - 1)) - 1) if e.signed else (0, (1 << e.bit_length) - 1)
-        lines += [f"    v{k} = int(values[{k}])",
-                  f"    if not {lo} <= v{k} <= {hi}:",
-                  f"        raise range_error(mapping, {k}, v{k})"]
-        masked = f"(v{k} & {(1 << e.bit_length) - 1:#x})"
-        terms.append(f"({masked} << {shift})" if shift else masked)
-    lines.append(f"    return ({' | '.join(terms) or '0'}).to_bytes({length}, 'little')")
-    source = "\n".join(lines) + "\n"
-    ns = _compile(source, {"ProtocolError": ProtocolError, "range_error": _range_error, "mapping": mapping})
-    return PdoCodec(mapping, tuple(e.key for e, _ in fields), length, ns["pack"], ns["unpack"], source)
+    source = _source(mapping, [""] * len(fields), [None] * len(fields), decode="unpack", encode="pack", saturate=False)
+    ns = _compile(source, mapping)
+    return PdoCodec(mapping, tuple(e.key for e, _ in fields), mapping.byte_length, ns["pack"], ns["unpack"], source)
 
 
 def pack(mapping: PdoMapping, values: Sequence[int]) -> bytes:
@@ -236,46 +264,11 @@ class SiCodec:
 @functools.lru_cache(maxsize=4096)
 def compile_si_codec(mapping: PdoMapping, names: tuple[str, ...], resolutions: tuple[float | None, ...]) -> SiCodec:
     """The SI codec of ``mapping``; ``names`` and ``resolutions`` per non-dummy entry."""
-    fields = _layout(mapping)
-    if not len(names) == len(resolutions) == len(fields):
-        raise ProtocolError(f"mapping has {len(fields)} objects, got {len(names)} names and {len(resolutions)} resolutions")
-    length = mapping.byte_length
-    dec = []
-    for (e, s), r in zip(fields, resolutions):
-        dec.append(_extract(e, s) if r is None else f"{_extract(e, s)} * {r!r}")
-    lines = ["def decode(data):",
-             f"    if len(data) < {length}:",
-             f"        raise ProtocolError(f'PDO has {{len(data)}} bytes, mapping needs {length}')",
-             "    a = int.from_bytes(data, 'little')",
-             f"    return ({''.join(d + ', ' for d in dec)})",
-             "",
-             "def encode(values):",
-             f"    if len(values) != {len(fields)}:",
-             f"        raise ProtocolError(f'mapping has {len(fields)} objects, got {{len(values)}} values')",
-             "    sat = 0"]
-    terms = []
-    for k, ((e, shift), r) in enumerate(zip(fields, resolutions)):
-        lo, hi = (-(1 << (e.bit_length - 1)), (1 << (e.bit_length - 1)) - 1) if e.signed else (0, (1 << e.bit_length) - 1)
-        if r is None:  # a bit field: exact, never clipped
-            lines += [f"    v{k} = int(values[{k}])",
-                      f"    if not {lo} <= v{k} <= {hi}:",
-                      f"        raise range_error(mapping, {k}, v{k})"]
-        else:  # as scaling.to_raw: round(value / resolution), saturate with a flag
-            lines += [f"    x = values[{k}]",
-                      "    try:",
-                      f"        v{k} = round(x / {r!r})",
-                      "    except (ValueError, OverflowError):",
-                      f"        raise NonFiniteSignalError({names[k]!r}, x) from None",
-                      f"    if v{k} > {hi}:",
-                      f"        v{k} = {hi}; sat |= {1 << k}",
-                      f"    elif v{k} < {lo}:",
-                      f"        v{k} = {lo}; sat |= {1 << k}"]
-        masked = f"(v{k} & {(1 << e.bit_length) - 1:#x})"
-        terms.append(f"({masked} << {shift})" if shift else masked)
-    lines.append(f"    return ({' | '.join(terms) or '0'}).to_bytes({length}, 'little'), sat")
-    source = "\n".join(lines) + "\n"
-    ns = _compile(source, {"ProtocolError": ProtocolError, "NonFiniteSignalError": NonFiniteSignalError,
-                           "range_error": _range_error, "mapping": mapping})
+    n = len(_layout(mapping))
+    if not len(names) == len(resolutions) == n:
+        raise ProtocolError(f"mapping has {n} objects, got {len(names)} names and {len(resolutions)} resolutions")
+    source = _source(mapping, names, resolutions, decode="decode", encode="encode", saturate=True)
+    ns = _compile(source, mapping)
     return SiCodec(compile_codec(mapping), names, resolutions, ns["decode"], ns["encode"], source)
 
 

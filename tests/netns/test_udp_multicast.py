@@ -8,26 +8,21 @@ receives its own frames: the copies are dropped unseen (not counted, not recorde
 
 from __future__ import annotations
 
-import signal
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import can
 import canopen
 import numpy as np
-import pytest
 
 from firmware_sim.drive import DriveHost
 from firmware_sim.physics import build_plant
+from hilbridge.benchmarks.processes import firmware_sim
 from hilbridge.busrun import master_config
 from hilbridge.config import load_config
 from hilbridge.master import Master
 from hilbridge.protocol.od import DEFAULT_EDS_PATH
 
-ROOT = Path(__file__).resolve().parents[2]
-BIN = Path(sys.executable).parent
 CYCLES = 200
 
 
@@ -117,16 +112,9 @@ def test_canopen_package_sdo_client_gets_one_answer_per_request(group_port):
 
 def test_firmware_sim_in_its_own_process_counts_no_frame_of_its_own(group_port, tmp_path):
     group, port = group_port
-    ready, err = tmp_path / "sim.ready", tmp_path / "sim.stderr"
-    with open(err, "w") as err_file:
-        sim = subprocess.Popen([str(BIN / "firmware-sim"), "--interface", "udp_multicast", "--channel", group,
-                                "--bus-kwargs", f"port={port}", "--ready-file", str(ready), "--status-s", "0"],
-                               stdout=subprocess.DEVNULL, stderr=err_file, cwd=ROOT)
-    try:
-        t0 = time.monotonic()
-        while not ready.exists():
-            assert sim.poll() is None and time.monotonic() - t0 < 60, err.read_text()
-            time.sleep(0.05)
+    err = tmp_path / "sim.stderr"
+    with firmware_sim(["--interface", "udp_multicast", "--channel", group, "--bus-kwargs", f"port={port}",
+                       "--status-s", "0"], err):
         cfg = load_config()
         bus = _bus(group_port)
         try:
@@ -141,12 +129,6 @@ def test_firmware_sim_in_its_own_process_counts_no_frame_of_its_own(group_port, 
             assert net.counters.foreign == 0
         finally:
             bus.shutdown()
-    finally:
-        sim.send_signal(signal.SIGTERM)
-        try:
-            sim.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            sim.kill()
     final = [line for line in err.read_text().splitlines() if "final" in line]
     assert final and ", foreign 0," in final[-1], err.read_text()
     syncs = int(final[-1].split("syncs ")[1].split(",")[0])

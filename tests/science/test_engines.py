@@ -71,16 +71,6 @@ def test_mujoco_model_has_rotors_as_armature_and_springs_as_tendons(robot2):
         assert sorted(zip(m.wrap_objid[adr:adr + num], m.wrap_prm[adr:adr + num])) == [(i, -1.0), (n + i, 1.0)]
 
 
-def test_mujoco_reset_at_rest_holds_against_gravity(robot2):
-    plant = FlexibleJointPlant(robot2, engine="mujoco")
-    q0 = np.array([0.6, 0.8])
-    plant.reset_at_rest(q0)
-    tau = plant.joint_torque()
-    for _ in range(500):
-        plant.advance(tau, 1e-3)
-    np.testing.assert_allclose(plant.state.q, q0, atol=1e-9)
-
-
 @pytest.mark.parametrize("name", ["robot2", "robot7"])
 def test_mujoco_engine_conserves_energy_and_agrees_on_it(request, name):
     robot = request.getfixturevalue(name)

@@ -36,9 +36,10 @@ def test_unforced_undamped_plant_conserves_energy_to_rk4_order(request, name):
     assert fine < coarse / 8 or fine < 1e-11
 
 
-def test_zero_order_hold_static_equilibrium(robot2):
-    """At rest with the springs pre-loaded for gravity and tau_m = tau, nothing moves."""
-    plant = FlexibleJointPlant(robot2)
+@pytest.mark.parametrize("engine", ["pinocchio", "mujoco"])
+def test_zero_order_hold_static_equilibrium(robot2, engine):
+    """At rest with the springs pre-loaded for gravity and tau_m = tau, nothing moves (both engines)."""
+    plant = FlexibleJointPlant(robot2, engine=engine)
     q0 = np.array([0.6, 0.8])
     plant.reset_at_rest(q0)
     tau = plant.joint_torque()
