@@ -35,6 +35,7 @@ from hilbridge.errors import BringUpError, BusError, BusLoadError, BusTimeoutErr
 from hilbridge.experiment.interrupt import deferred
 from hilbridge.experiment.interrupt import describe as describe_interrupt
 from hilbridge.master import BringUpConfig, ClockMode, Master, MasterConfig
+from hilbridge.master.plausibility import torque_plausibility
 from hilbridge.protocol import busload
 from hilbridge.protocol.constants import NmtCommand
 from hilbridge.protocol.od import load_dictionary
@@ -61,12 +62,14 @@ def master_config(cfg: HilConfig) -> MasterConfig:
     bring = BringUpConfig(node_ids=cfg.node_ids, vendor_id=vendor, product_code=product,
                           torque_limits_nm=tuple(float(j.torque_limit_nm) for j in cfg.robot.joints),
                           master_id=b.master_node_id, master_heartbeat_s=b.heartbeat_period_s,
-                          consumer_time_s=b.heartbeat_timeout_s)
+                          consumer_time_s=b.heartbeat_timeout_s,
+                          link_speed_limit_rad_per_s=cfg.plausibility.link_speed_limit_rad_per_s,
+                          deflection_limit_rad=cfg.plausibility.deflection_limit_rad)
     mode = ClockMode.LOCKSTEP if b.clock == "lockstep" else ClockMode.REALTIME
     return MasterConfig(bringup=bring, period_s=cfg.control.period_s, mode=mode,
                         deadline_s=b.tpdo_deadline_s if mode == ClockMode.LOCKSTEP else b.realtime_deadline_s,
                         max_consecutive_misses=b.max_consecutive_misses, max_stale_s=b.max_stale_s,
-                        spin_s=b.spin_s, pdo_layout=cfg.pdo_layout())
+                        spin_s=b.spin_s, pdo_layout=cfg.pdo_layout(), torque_plausibility=torque_plausibility(cfg))
 
 
 class BusLink:

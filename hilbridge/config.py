@@ -394,6 +394,40 @@ class BusConfig:
 
 
 @dataclass(frozen=True)
+class PlausibilityConfig:
+    """Plausibility checks of the drives' sensors, all off by default (their bounds depend on
+    the robot and its sensors; ``docs/robustness.md`` gives the residuals measured with the
+    bundled configs). See ``hilbridge/master/plausibility.py``."""
+
+    link_speed_limit_rad_per_s: int = 0
+    """The drives' own link-encoder check, written to 0x2040 at bring-up: a link position that
+    moves faster than this between two SYNCs is a fault (EMCY 0x7305); 0: off."""
+    deflection_limit_rad: float = 0.0
+    """The drives' own link-encoder check, written to 0x2041 at bring-up (which holds whole mrad:
+    rounded to the nearest, at least 1): a joint deflection |motor - link position| beyond this is
+    a fault (EMCY 0x7305); 0: off."""
+    torque_residual_limit_nm: float = 0.0
+    """The master's joint-torque check: |measured torque - K (theta - q) - D (deflection rate)|
+    beyond this in ``torque_residual_cycles`` consecutive cycles stops the run naming the joint
+    (the drives are left safe); 0: off. Set it above the residual's own peak from the sensors'
+    resolution and noise: 0.964 N m with lwr2.yaml ('python -m hilbridge.conformance.robustness
+    --residuals out/demo/signals.npz' after tools/demo)."""
+    torque_residual_cycles: int = 3
+    """Consecutive cycles beyond ``torque_residual_limit_nm`` that stop the run."""
+
+    def _validate(self) -> None:
+        if not 0 <= self.link_speed_limit_rad_per_s <= 0xFFFFFFFF:
+            raise ValueError(f"link_speed_limit_rad_per_s must be in 0..4294967295 (0x2040, UNSIGNED32), "
+                             f"got {self.link_speed_limit_rad_per_s}")
+        if not 0 <= self.deflection_limit_rad <= 4e6:
+            raise ValueError(f"deflection_limit_rad must be in 0..4e6 (0x2041, UNSIGNED32 mrad), "
+                             f"got {self.deflection_limit_rad}")
+        _nonnegative("torque_residual_limit_nm", self.torque_residual_limit_nm)
+        if self.torque_residual_cycles < 1:
+            raise ValueError(f"torque_residual_cycles must be >= 1, got {self.torque_residual_cycles}")
+
+
+@dataclass(frozen=True)
 class HilConfig:
     robot: RobotConfig
     load: LoadConfig
@@ -403,6 +437,7 @@ class HilConfig:
     trajectory: TrajectoryConfig = field(default_factory=TrajectoryConfig)
     experiment: ExperimentConfig = field(default_factory=ExperimentConfig)
     bus: BusConfig = field(default_factory=BusConfig)
+    plausibility: PlausibilityConfig = field(default_factory=PlausibilityConfig)
     source_path: str = field(default="", metadata={"internal": True})
     """The file this was loaded from (set by the loader, not a key of the file; resolves relative
     paths such as the URDF)."""

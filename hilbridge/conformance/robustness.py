@@ -32,6 +32,8 @@ NODES = (1, 2)
 PERIOD_S = 0.001
 DEADLINE_S = 0.1
 FAULT_AT = 50  # drive faults begin at this cycle
+STIFFNESS_NM_PER_RAD = 1.0e4  # the joints' K for the master's torque check (lwr2.yaml's)
+TORQUE_CHECK = (2.0, 3)  # the master's torque check: bound (N m), consecutive cycles
 
 
 class _MovingPlant:
@@ -83,12 +85,14 @@ class _Gate:
 
 def scenario(name: str, cycles: int, *, faults: TransportFaults | None = None,
              at_cycle: Callable[[int, object], None] | None = None,
-             limits: tuple[int, int] | None = None) -> Outcome:
+             limits: tuple[int, int] | None = None, torque_check: bool = False) -> Outcome:
     """One run (see the module docstring); ``at_cycle(k, host)`` before cycle k (drive faults);
-    ``limits``: the drives' link speed (rad/s) and deflection (mrad) limits, written by SDO
-    after bring-up (0x2040, 0x2041; off otherwise)."""
+    ``limits``: the drives' link speed (rad/s) and deflection (mrad) limits, written by the
+    master's bring-up (0x2040, 0x2041; off otherwise); ``torque_check``: the master's joint-torque
+    plausibility check (:data:`TORQUE_CHECK`) on."""
     from firmware_sim.drive import DriveHost
     from hilbridge.master import BringUpConfig, ClockMode, Master, MasterConfig
+    from hilbridge.master.plausibility import TorquePlausibility
     from hilbridge.protocol.constants import Cia402State
     from hilbridge.protocol.od import load_dictionary
     from hilbridge.signals import DriveCommands
@@ -96,9 +100,13 @@ def scenario(name: str, cycles: int, *, faults: TransportFaults | None = None,
     d = load_dictionary(1).defaults()
     vendor, product = d[(0x1018, 1)], d[(0x1018, 2)]
     assert isinstance(vendor, int) and isinstance(product, int)
+    speed, deflection = limits if limits is not None else (0, 0)
+    check = TorquePlausibility((STIFFNESS_NM_PER_RAD,) * len(NODES), *TORQUE_CHECK) if torque_check else None
     cfg = MasterConfig(BringUpConfig(NODES, vendor, product, torque_limit_nm=20.0,
-                                     bootup_timeout_s=1.0), period_s=PERIOD_S, mode=ClockMode.LOCKSTEP,
-                       deadline_s=DEADLINE_S)
+                                     bootup_timeout_s=1.0, link_speed_limit_rad_per_s=speed,
+                                     deflection_limit_rad=deflection * 1e-3),
+                       period_s=PERIOD_S, mode=ClockMode.LOCKSTEP, deadline_s=DEADLINE_S,
+                       torque_plausibility=check)
     channel = f"robustness-{uuid.uuid4().hex[:8]}"
     drive_bus = VirtualBus(channel=channel, receive_own_messages=False)
     inner = VirtualBus(channel=channel, receive_own_messages=False)
@@ -113,10 +121,6 @@ def scenario(name: str, cycles: int, *, faults: TransportFaults | None = None,
         with DriveHost(drive_bus, _MovingPlant(), NODES, PERIOD_S, clock="lockstep", log=log) as host:
             with Master(bus, cfg) as m:
                 m.bring_up()
-                if limits is not None:
-                    for n in NODES:
-                        m.sdos[n].write(0x2040, 0, limits[0])
-                        m.sdos[n].write(0x2041, 0, limits[1])
                 if gate is not None:
                     gate.on = True
                     began = 0
@@ -179,10 +183,15 @@ def campaign(cycles: int, seed: int) -> list[Outcome]:
         return act
 
     limits = (20, 10)
-    for what, text in (("jump", "jumps by 0.2 rad"), ("stuck", "sticks"), ("torque", "torque sensor +5 N m")):
+    bound, n = TORQUE_CHECK
+    drive_checks, master_check = "limits 20 rad/s, 10 mrad", f"torque residual {bound:g} N m in {n} cycles"
+    for what, text, torque_check in (("jump", "jumps by 0.2 rad", False), ("stuck", "sticks", False),
+                                     ("stuck", "sticks", True), ("torque", "torque sensor +5 N m", False),
+                                     ("torque", "torque sensor +5 N m", True)):
         label = f"joint 2's link encoder {text}" if what != "torque" else f"joint 2's {text}"
-        out.append(scenario(f"{label} at cycle {FAULT_AT} (limits 20 rad/s, 10 mrad)", cycles,
-                            at_cycle=sensor(what), limits=limits))
+        checks = f"{drive_checks}; {master_check}" if torque_check else drive_checks
+        out.append(scenario(f"{label} at cycle {FAULT_AT} ({checks})", cycles,
+                            at_cycle=sensor(what), limits=limits, torque_check=torque_check))
     return out
 
 
@@ -192,12 +201,51 @@ def table(outcomes: list[Outcome]) -> str:
     return "\n".join([head] + [o.row() for o in outcomes])
 
 
+def residual_peaks(signals_path: str, config_path: str | None) -> list[tuple[str, list[float]]]:
+    """Per law of a demo's ``signals.npz``, the peak |measured torque - K (theta - q) - D (deflection
+    rate)| per joint (N m) over its fresh samples: the residual the master's torque check must stay
+    above (``plausibility.torque_residual_limit_nm``), for the config the demo ran."""
+    from hilbridge.config import load_config
+
+    cfg = load_config(config_path)
+    k = np.array([j.stiffness_nm_per_rad for j in cfg.robot.joints])
+    d = np.array([j.damping_nm_s_per_rad for j in cfg.robot.joints])
+    out = []
+    with np.load(signals_path) as z:
+        laws = [name[: -len("_measured_joint_torque_nm")] for name in z.files
+                if name.endswith("_measured_joint_torque_nm")]
+        for law in laws:
+            tau, theta, q = (z[f"{law}_measured_{s}"] for s in ("joint_torque_nm", "motor_position_rad",
+                                                                 "link_position_rad"))
+            delta = theta - q
+            r = tau - k * delta
+            r[1:] -= d * np.diff(delta, axis=0) / cfg.control.period_s
+            fresh = np.isfinite(r).all(axis=1)
+            out.append((law, np.abs(r[fresh]).max(axis=0).round(3).tolist()))
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m hilbridge.conformance.robustness", description=__doc__.split("\n\n")[0])
     p.add_argument("--cycles", type=int, default=300, help="cyclic exchanges per scenario (default 300)")
     p.add_argument("--seed", type=int, default=1, help="seed of the fault decisions (default 1)")
     p.add_argument("--json", metavar="FILE", help="also write the outcomes as JSON")
+    p.add_argument("--residuals", metavar="SIGNALS_NPZ",
+                   help="instead of the campaign: the peak torque residual per law and joint of a demo's "
+                        "signals.npz (N m; the bound of the master's torque check must exceed it)")
+    p.add_argument("--config", metavar="FILE", help="with --residuals: the config the demo ran (default lwr2.yaml)")
     args = p.parse_args(argv)
+    if args.residuals:
+        try:
+            for law, peaks in residual_peaks(args.residuals, args.config):
+                print(f"{law}: peak |tau - K (theta - q) - D (deflection rate)| per joint {peaks} N m")
+        except (OSError, KeyError) as err:
+            print(f"{p.prog}: error: {args.residuals}: {err}", file=sys.stderr)
+            return 2
+        except HilbridgeError as err:
+            print(f"{p.prog}: error: {err}", file=sys.stderr)
+            return 2
+        return 0
     if args.cycles < FAULT_AT + 10:
         print(f"{p.prog}: error: --cycles must be >= {FAULT_AT + 10}", file=sys.stderr)
         return 2

@@ -42,6 +42,7 @@ from hilbridge.protocol.constants import (
 from hilbridge.protocol.pdo import NodePdos, PdoConfig
 
 from .nmt import NmtMaster
+from .plausibility import write_encoder_limits
 from .sdo_client import SdoClient
 
 #: PDOs per direction a CiA 301 device may have in the pre-defined connection set
@@ -78,6 +79,10 @@ class BringUpConfig:
     enable_timeout_s: float = 0.5
     torque_limits_nm: tuple[float, ...] = ()
     """Per-node torque limits (N m), in ``node_ids`` order; empty: ``torque_limit_nm`` for every node."""
+    link_speed_limit_rad_per_s: int = 0
+    """The drives' link-encoder speed limit 0x2040 (rad/s; 0: off; :mod:`.plausibility`)."""
+    deflection_limit_rad: float = 0.0
+    """The drives' joint deflection limit 0x2041 (rad, written as whole mrad; 0: off)."""
 
     def __post_init__(self) -> None:
         if not self.node_ids or len(set(self.node_ids)) != len(self.node_ids):
@@ -197,6 +202,7 @@ def configure_drive(sdo: SdoClient, config: BringUpConfig) -> None:
         consumer_ms = round(config.consumer_time_s * 1e3)
         sdo.write(OD_CONSUMER_HEARTBEAT, 1, (config.master_id << 16) | consumer_ms)
         sdo.write(OD_PRODUCER_HEARTBEAT, 0, round(config.drive_heartbeat_s * 1e3))
+        write_encoder_limits(sdo, config.link_speed_limit_rad_per_s, config.deflection_limit_rad)
     _step(sdo, "parameters", go)
 
 

@@ -167,6 +167,9 @@ class CyclicExchange:
         self._clock = clock
         self.last_sample: CycleSample | None = None
         self.timing: CycleTiming | None = None
+        #: a check of each sample after the statusword check, raising to stop the run (the master
+        #: sets it: hilbridge.master.plausibility.TorqueMonitor); None: none
+        self.plausibility: Callable[[CycleSample], None] | None = None
         self._open = False  # collection window between SYNC and deadline
         self._all_in = threading.Event()
         self._lock = threading.Lock()
@@ -378,6 +381,8 @@ class CyclicExchange:
         if self.emcy is not None and self.emcy.pending:
             self.emcy.raise_if_fault()
         self._check_statuswords(sample, decoded.statuswords)
+        if self.plausibility is not None:
+            self.plausibility(sample)
         return sample
 
     @property

@@ -29,6 +29,7 @@ from .emcy import EmcyConsumer
 from .layout import CycleLayout, make_layout
 from .network import Network
 from .nmt import NmtMaster
+from .plausibility import TorqueMonitor, TorquePlausibility
 from .recording import FrameRecorder
 from .sdo_client import SdoClient
 
@@ -68,6 +69,8 @@ class MasterConfig:
     poll_cycle: bool = True
     pdo_layout: Mapping[int, NodePdos] | None = None
     """The PDO layout to configure, per node (``HilConfig.pdo_layout()``); None: the default layout."""
+    torque_plausibility: TorquePlausibility | None = None
+    """The joint-torque sensor check of every cycle (:mod:`.plausibility`); None: off."""
 
 
 @dataclass(slots=True)
@@ -105,6 +108,8 @@ class Master:
             deadline_s=config.deadline_s, max_consecutive_misses=config.max_consecutive_misses,
             max_stale_s=config.max_stale_s, spin_s=config.spin_s,
         )
+        if config.torque_plausibility is not None:
+            self.cycle.plausibility = TorqueMonitor(config.torque_plausibility, self.node_ids, config.period_s)
         self.report = BringUpReport()
         self.shutdown_report: ShutdownReport | None = None
 
