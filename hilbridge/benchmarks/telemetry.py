@@ -1,21 +1,29 @@
 """What the rerun telemetry costs the control loop: runs with and without it, in one process.
 
 ``measure(quick=False)`` runs the adaptive law (2-DOF, 1 kHz) against the plant coupled directly
-(the cheapest loop: what telemetry adds is the largest share of it), alternating runs without and
-with telemetry (``--rerun save`` into a temporary file, the demo's default) ``rounds`` times, and
-returns:
+(the cheapest loop: what telemetry adds is the largest share of it) in pairs of runs, one without
+and one with telemetry (``--rerun save`` into a temporary file, the demo's default), the two of a
+pair next to each other in time and in alternating order (the load of a shared machine drifts
+over seconds: a pair sees about the same load, and a drift within pairs cancels out). Each run is
+timed over its cyclic phase only, from the first sample to the last command (what the run does
+before its first cycle and after its last, the telemetry's static parts and last flush, is not
+the loop's). Quick: 6 pairs of 2000-cycle runs; full: 15 pairs of 5000. Returns (µs a cycle):
 
-- ``telemetry_overhead_us``: the control thread's CPU time per cycle with telemetry minus without
-  (median of the rounds, µs): what the loop itself pays (the rows it stores for the telemetry,
-  the row counter, and any wait for the interpreter lock the telemetry thread holds). The issue's
-  target: at most 10 µs.
-- ``telemetry_overhead_wall_us``: the same in wall time per cycle: it also holds what the
-  telemetry thread takes from a shared machine's cores (noisy: tens of µs between rounds here).
-- ``telemetry_thread_us_per_cycle``: the telemetry thread's own CPU time per cycle (its flushes,
-  off the control thread).
-- ``loop_us``: the loop's CPU time per cycle without telemetry, for scale.
+- ``telemetry_overhead_us``: the control thread's CPU time with telemetry minus without, the
+  median of the pairs' differences: what the loop itself pays (the rows it keeps for the
+  telemetry, the row counter, the hand-overs of the interpreter lock, and what the telemetry's
+  work on the other core costs it through the shared caches and cores).
+  ``telemetry_overhead_quartiles_us``: the first and third quartile of the pairs' differences: the
+  spread, which says whether the median can be trusted on this machine at this load.
+  ``telemetry_overhead_pass``: the median within the issue's 10 µs (:data:`TARGET_US`).
+- ``telemetry_overhead_wall_us``: the same in wall time (median of the pairs): it also holds the
+  waits for the interpreter lock and what the telemetry's threads take from a shared machine's cores.
+- ``telemetry_process_cpu_us``: the whole process's CPU time with minus without (median of the
+  pairs): everything the telemetry costs, on any thread (its own, rerun's encoder and file writer).
+- ``telemetry_thread_us_per_cycle``: the telemetry thread's own CPU time (its flushes).
+- ``loop_us``: the loop's CPU time without telemetry, for scale.
 - ``telemetry_loop_stores_us``: what the loop does more with a telemetry, timed alone (it keeps
-  the step's info and counts the rows): the part of the overhead that is not noise or contention.
+  the step's info and counts the rows): the part of the overhead that is neither noise nor contention.
 
 Each run is the runner's own loop (``run_law``), so the cost measured is the cost of the real path.
 """
@@ -38,17 +46,41 @@ from hilbridge.telemetry.options import TelemetrySpec, open_run
 from hilbridge.trajectory import make_trajectory
 
 
-def _one_run(cfg: Any, robot: Any, traj: Any, periods: int, spec: TelemetrySpec | None) -> tuple[float, float, float, int]:
-    """(control-thread CPU s, wall s, telemetry-thread CPU s, cycles) of one run of the adaptive law."""
+class _TimedLink(DirectLink):
+    """The direct link, also timing the cyclic phase: from the first sample to the last command
+    (control thread CPU, whole process CPU, wall; s). What the run does before its first cycle
+    and after its last (the telemetry's static parts, its last flush) is not the loop's cost."""
+
+    def __init__(self, plant: Any, period_s: float):
+        super().__init__(plant, period_s)
+        self.first: tuple[float, float, float] | None = None
+        self.last: tuple[float, float, float] | None = None
+
+    def sample(self) -> Any:
+        if self.first is None:
+            self.first = (time.thread_time(), time.process_time(), time.perf_counter())
+        return super().sample()
+
+    def command(self, commands: Any) -> None:
+        super().command(commands)
+        self.last = (time.thread_time(), time.process_time(), time.perf_counter())
+
+    def cyclic(self) -> tuple[float, float, float]:
+        assert self.first is not None and self.last is not None
+        return tuple(b - a for a, b in zip(self.first, self.last))  # type: ignore[return-value]
+
+
+def _one_run(cfg: Any, robot: Any, traj: Any, periods: int, spec: TelemetrySpec | None) -> tuple[float, float, float, float, int]:
+    """(control-thread CPU s, process CPU s, wall s of the cyclic phase, telemetry-thread CPU s,
+    cycles) of one run of the adaptive law."""
     plant = build_plant(cfg, robot=robot)
     plant.reset_at_rest(traj(0.0)[0])
-    link = DirectLink(plant, cfg.control.period_s)
+    link = _TimedLink(plant, cfg.control.period_s)
     tel = open_run(spec, "adaptive", cfg, link) if spec is not None else None
     if tel is not None:
         link.telemetry = tel  # type: ignore[attr-defined]
-    cpu0, wall0 = time.thread_time(), time.perf_counter()
     rec = run_law(cfg, robot, "adaptive", link, traj, periods=periods)
-    cpu, wall = time.thread_time() - cpu0, time.perf_counter() - wall0
+    cpu, process, wall = link.cyclic()
     thread = 0.0
     if tel is not None:
         tel.close()
@@ -56,7 +88,7 @@ def _one_run(cfg: Any, robot: Any, traj: Any, periods: int, spec: TelemetrySpec 
         thread = tel.thread_cpu_s
         if tel.failed is not None or tel.sent != rec.cycles:
             raise RuntimeError(f"telemetry run incomplete: {tel.sent} of {rec.cycles} rows sent ({tel.failed})")
-    return cpu, wall, thread, rec.cycles
+    return cpu, process, wall, thread, rec.cycles
 
 
 def _stores_us(n_joints: int, reps: int = 20000) -> float:
@@ -83,37 +115,60 @@ def _stores_us(n_joints: int, reps: int = 20000) -> float:
     return statistics.median(blocks) * 1e6
 
 
+def _quartiles(values: list[float]) -> tuple[float, float, float]:
+    q = statistics.quantiles(values, n=4, method="inclusive") if len(values) > 1 else [values[0]] * 3
+    return q[0], statistics.median(values), q[2]
+
+
 def measure(quick: bool = False) -> dict[str, Any]:
-    """See the module docstring. ``quick``: 2 rounds of 2 s runs; full: 5 rounds of 5 s runs."""
-    rounds, seconds = (2, 2.0) if quick else (5, 5.0)
+    """See the module docstring. ``quick``: 6 pairs of 2 s runs; full: 15 pairs of 5 s runs."""
+    pairs, seconds = (6, 2.0) if quick else (15, 5.0)
     cfg = load_config("lwr2.yaml")
     cfg = dataclasses.replace(cfg, trajectory=dataclasses.replace(cfg.trajectory, period_s=seconds))
     robot = build_robot(cfg)
     traj = make_trajectory(cfg.trajectory, robot, source=cfg.source_path)
-    off_cpu, on_cpu, off_wall, on_wall, threads = [], [], [], [], []
+    loop, wall, process, threads, off_loop = [], [], [], [], []
     with tempfile.TemporaryDirectory(prefix="hilbridge-telemetry-") as tmp:
         spec = TelemetrySpec("save", tmp, recording_id="benchmark")
-        _one_run(cfg, robot, traj, 1, None)  # warm-up: the first run pays numba's and pinocchio's first calls
-        for r in range(rounds):
-            cpu, wall, _, n = _one_run(cfg, robot, traj, 1, None)
-            off_cpu.append(cpu / n)
-            off_wall.append(wall / n)
+
+        def run(with_telemetry: bool) -> tuple[float, float, float, float]:
             with contextlib.suppress(FileNotFoundError):
                 (Path(tmp) / "adaptive.rrd").unlink()
-            cpu, wall, thread, n = _one_run(cfg, robot, traj, 1, spec)
-            on_cpu.append(cpu / n)
-            on_wall.append(wall / n)
-            threads.append(thread / n)
+            cpu, process, w, thread, n = _one_run(cfg, robot, traj, 1, spec if with_telemetry else None)
+            return cpu / n, w / n, process / n, thread / n
+
+        # warm-up: the first runs pay numba's, pinocchio's and rerun's first calls
+        run(False)
+        run(True)
+        for i in range(pairs):
+            # a pair of runs next to each other in time (the load of a shared machine drifts over
+            # seconds); which goes first alternates, so that a drift within a pair cancels out
+            order = (False, True) if i % 2 == 0 else (True, False)
+            got = {flag: run(flag) for flag in order}
+            off, on = got[False], got[True]
+            loop.append(on[0] - off[0])
+            wall.append(on[1] - off[1])
+            process.append(on[2] - off[2])
+            threads.append(on[3])
+            off_loop.append(off[0])
     us = 1e6
+    q1, med, q3 = (round(v * us, 2) for v in _quartiles(loop))
     return {
-        "telemetry_overhead_us": round(statistics.median(on_cpu) * us - statistics.median(off_cpu) * us, 2),
-        "telemetry_overhead_wall_us": round(statistics.median(on_wall) * us - statistics.median(off_wall) * us, 2),
+        "telemetry_overhead_us": med,
+        "telemetry_overhead_quartiles_us": [q1, q3],
+        "telemetry_overhead_wall_us": round(statistics.median(wall) * us, 2),
+        "telemetry_process_cpu_us": round(statistics.median(process) * us, 2),
         "telemetry_thread_us_per_cycle": round(statistics.median(threads) * us, 2),
-        "loop_us": round(statistics.median(off_cpu) * us, 2),
+        "loop_us": round(statistics.median(off_loop) * us, 2),
         "telemetry_loop_stores_us": round(_stores_us(robot.n), 2),
-        "telemetry_rounds": rounds,
+        "telemetry_pairs": pairs,
         "telemetry_cycles_per_run": int(round(seconds / cfg.control.period_s)),
+        "telemetry_overhead_pass": bool(med <= TARGET_US),
     }
+
+
+#: the issue's bound on what telemetry adds to the control loop (µs a cycle)
+TARGET_US = 10.0
 
 
 if __name__ == "__main__":

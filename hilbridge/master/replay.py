@@ -67,7 +67,7 @@ class ReplayedRun:
         return out
 
 
-def _has_directions(log_path: str | os.PathLike[str]) -> bool:
+def has_directions(log_path: str | os.PathLike[str]) -> bool:
     """True when the log marks frames as sent (T) or received (R), as the master's recorder does;
     ``candump -L`` of a bus (a third party's view) has no direction, every frame reads as Rx."""
     for msg in can.LogReader(os.fspath(log_path)):
@@ -86,7 +86,7 @@ def replay(log_path: str | os.PathLike[str], layout: CycleLayout, *, directions:
             RPDOs are told apart by their COB-IDs.
     """
     if directions is None:
-        directions = _has_directions(log_path)
+        directions = has_directions(log_path)
     cycles: list[ReplayedCycle] = []
     total = before = 0
     current: tuple[float, dict[int, bytes], dict[int, bytes]] | None = None

@@ -50,10 +50,28 @@ _VEC3 = pa.list_(pa.field("item", pa.float32(), nullable=False), 3)
 _QUAT = pa.list_(pa.field("item", pa.float32(), nullable=False), 4)
 
 
+@functools.lru_cache(maxsize=4096)
 def _transform_field(path: str, name: str, kind: str, value_type: pa.DataType) -> pa.Field:
     return pa.field(f"/{path}:Transform3D:{name}", pa.list_(value_type), metadata={
         b"rerun:entity_path": f"/{path}".encode(), b"rerun:kind": b"data", b"rerun:archetype": b"rerun.archetypes.Transform3D",
         b"rerun:component": f"Transform3D:{name}".encode(), b"rerun:component_type": f"rerun.components.{kind}".encode()})
+
+
+@functools.lru_cache(maxsize=256)
+def _transform_constants(path: str, rows: int, translation: tuple[float, ...], parent: str,
+                         child: str) -> tuple[list[pa.Field], pa.Array, tuple[pa.Array, pa.Array, pa.Array]]:
+    """The fields of a Transform3D block, its list offsets (one value a row) and its columns that are
+    the same every row (translation, parent and child frame), for ``rows`` rows: made once, not each
+    flush (a dozen Arrow arrays a transform cost more than the quaternions that change; the 3D view's
+    blocks have the same few row counts)."""
+    one = pa.array(np.arange(rows + 1, dtype=np.int32))
+    t = pa.FixedSizeListArray.from_arrays(pa.array(np.tile(np.asarray(translation, dtype=np.float32), rows)),
+                                          type=_VEC3)
+    columns = tuple(pa.ListArray.from_arrays(one, v) for v in (t, pa.array([parent] * rows), pa.array([child] * rows)))
+    fields = [_transform_field(path, name, kind, value_type) for name, kind, value_type in (
+        ("translation", "Translation3D", _VEC3), ("quaternion", "RotationQuat", _QUAT),
+        ("parent_frame", "TransformFrameId", pa.string()), ("child_frame", "TransformFrameId", pa.string()))]
+    return fields, one, columns
 
 
 class Block:
@@ -93,16 +111,11 @@ class Block:
         rows = len(self.cycles)
         if quaternion.shape != (rows, 4):
             raise ValueError(f"{path}: quaternions {quaternion.shape} for {rows} cycles")
-        one = pa.array(np.arange(rows + 1, dtype=np.int32))
-        t = pa.FixedSizeListArray.from_arrays(pa.array(np.tile(np.asarray(translation, dtype=np.float32), rows)),
-                                              type=_VEC3)
+        fields, one, constants = _transform_constants(path, rows, tuple(float(x) for x in translation), parent, child)
         q = pa.FixedSizeListArray.from_arrays(pa.array(np.ascontiguousarray(quaternion, dtype=np.float32).reshape(-1)),
                                               type=_QUAT)
-        for name, values, kind in (("translation", t, "Translation3D"), ("quaternion", q, "RotationQuat"),
-                                   ("parent_frame", pa.array([parent] * rows), "TransformFrameId"),
-                                   ("child_frame", pa.array([child] * rows), "TransformFrameId")):
-            self._fields.append(_transform_field(path, name, kind, values.type))
-            self._arrays.append(pa.ListArray.from_arrays(one, values))
+        self._fields.extend(fields)
+        self._arrays.extend((constants[0], pa.ListArray.from_arrays(one, q), constants[1], constants[2]))
 
     def send(self, rec: rr.RecordingStream) -> None:
         if not self._arrays or not len(self.cycles):

@@ -68,6 +68,7 @@ class Robot3D:
         if missing:
             raise ValueError(f"{urdf}: no joint(s) {missing} for the config's joints {list(joint_names)}")
         self.joints = [by_name[n] for n in joint_names]
+        self._origin_quats = [_quat_rpy(j.origin_rpy) for j in self.joints]  # each joint's fixed turn
         self.all_joints = list(self.tree.joints())
         self.stride = max(1, int(round(1.0 / (rate_hz * period_s))))
         self.load_com_m = load_com_m
@@ -128,8 +129,7 @@ class Robot3D:
         if not len(pick):
             return
         block = col.Block(cycles[pick], period_s)  # one batch for every joint and motor frame
-        for j, joint in enumerate(self.joints):
-            rpy = _quat_rpy(joint.origin_rpy)
+        for j, (joint, rpy) in enumerate(zip(self.joints, self._origin_quats)):
             block.transforms(f"{self.prefix}/joints/{joint.name}", np.asarray(joint.origin_xyz),
                              _quat_mul(rpy, _quat_axis(joint.axis, q[pick, j])),
                              self.frame(joint.parent_link), self.frame(joint.child_link))

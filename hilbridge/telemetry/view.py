@@ -29,7 +29,7 @@ from hilbridge.errors import ConfigError, ProtocolError
 from hilbridge.master.emcy import EmcyRecord
 from hilbridge.master.layout import make_layout
 from hilbridge.master.replay import ReplayedRun, replay
-from hilbridge.master.replay import _has_directions  # replay's rule for what a SYNC is, not a copy of it
+from hilbridge.master.replay import has_directions  # replay's rule for what a SYNC is, not a copy of it
 from hilbridge.protocol import codec
 from hilbridge.protocol.constants import COB_SYNC, FunctionCode, describe
 from hilbridge.protocol.frames import Frame
@@ -187,7 +187,7 @@ def _bus_timing(log: Path, n_cycles: int) -> dict[str, Any]:
     events: list[tuple[int, str, str]] = []
     nmt: list[tuple[int, int, str]] = []
     k = -1
-    directions = _has_directions(log)  # replay's rule: a SYNC is one the master sent, where the log says so
+    directions = has_directions(log)  # replay's rule: a SYNC is one the master sent, where the log says so
     for msg in can.LogReader(os.fspath(log)):
         if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
             continue
