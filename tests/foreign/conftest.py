@@ -11,13 +11,10 @@ import can
 import numpy as np
 import pytest
 
-from firmware_sim.physics import build_plant
 from hilbridge.config import HilConfig, load_config
-from hilbridge.model import build_robot
 from hilbridge.signals import DriveMeasurements
-from hilbridge.trajectory import make_trajectory
 
-from .localnode_drive import FOREIGN_PRODUCT_CODE, LocalNodeRig
+from .localnode_drive import FOREIGN_PRODUCT_CODE, LocalNodeRig, arm_plant_maker
 
 
 @pytest.fixture(scope="package")
@@ -26,18 +23,6 @@ def short_cfg() -> HilConfig:
     cfg = load_config()
     return dataclasses.replace(cfg, trajectory=dataclasses.replace(cfg.trajectory, period_s=2.0),
                                bus=dataclasses.replace(cfg.bus, product_code=FOREIGN_PRODUCT_CODE))
-
-
-def arm_plant_maker(cfg: HilConfig):
-    """A fresh plant at rest at the trajectory's start (what the emulator does on reset node)."""
-    robot = build_robot(cfg)
-    start = make_trajectory(cfg.trajectory, robot, source=cfg.source_path)(0.0)[0]
-
-    def make():
-        plant = build_plant(cfg, robot=robot)
-        plant.reset_at_rest(start)
-        return plant
-    return make
 
 
 class RestPlant:

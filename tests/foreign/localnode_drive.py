@@ -36,7 +36,12 @@ runs on canopen's notifier thread (one thread: no lock).
 
 from __future__ import annotations
 
+import argparse
+import signal
+import sys
+import threading
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from dataclasses import dataclass
 from enum import IntEnum
 from typing import Any
@@ -46,8 +51,12 @@ import canopen
 import numpy as np
 from canopen.pdo.base import PdoMap
 
+from firmware_sim.physics import build_plant
+from hilbridge.config import HilConfig, load_config
+from hilbridge.model import build_robot
 from hilbridge.protocol import signal_table
 from hilbridge.protocol.od import DEFAULT_EDS_PATH
+from hilbridge.trajectory import make_trajectory
 
 SYNC_ID = 0x80
 NMT_ID = 0x000
@@ -387,3 +396,47 @@ class LocalNodeRig:
         except Exception as exc:  # the notifier thread would swallow it: kept for the test
             self.errors.append(exc)
             raise
+
+
+def arm_plant_maker(cfg: HilConfig) -> Callable[[], Any]:
+    """A fresh plant at rest at the trajectory's start (what the emulator does on reset node)."""
+    robot = build_robot(cfg)
+    start = make_trajectory(cfg.trajectory, robot, source=cfg.source_path)(0.0)[0]
+
+    def make() -> Any:
+        plant = build_plant(cfg, robot=robot)
+        plant.reset_at_rest(start)
+        return plant
+    return make
+
+
+def main(argv: list[str] | None = None) -> int:
+    """The arm's LocalNode drives in this process on a python-can bus, until SIGTERM / SIGINT."""
+    ap = argparse.ArgumentParser(description="The arm's drives as canopen LocalNodes (the default config's "
+                                 "nodes and plant), lockstep: the plant advances one period per SYNC.")
+    ap.add_argument("--interface", default="udp_multicast", help="python-can interface (default udp_multicast)")
+    ap.add_argument("--channel", required=True, help="python-can channel (a multicast group for udp_multicast)")
+    ap.add_argument("--port", type=int, default=None, help="udp_multicast port")
+    ap.add_argument("--ready-file", type=Path, default=None, help="touched once the drives are on the bus")
+    args = ap.parse_args(argv)
+    cfg = load_config()
+    kwargs: dict[str, Any] = {} if args.port is None else {"port": args.port}
+    bus = can.Bus(interface=args.interface, channel=args.channel, **kwargs)
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    try:
+        with LocalNodeRig(bus, arm_plant_maker(cfg), cfg.node_ids, cfg.control.period_s) as rig:
+            if args.ready_file is not None:
+                args.ready_file.touch()
+            stop.wait()
+        applied = sum(j.rpdos_applied for j in rig.joints)
+        print(f"localnode drives final: syncs {rig.syncs}, rpdos applied {applied}, errors {len(rig.errors)}",
+              file=sys.stderr, flush=True)
+        return 1 if rig.errors else 0
+    finally:
+        bus.shutdown()
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

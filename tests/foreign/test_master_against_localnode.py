@@ -19,8 +19,7 @@ from hilbridge.experiment.paper import run_experiment
 from hilbridge.master import Master
 from hilbridge.signals import DriveCommands
 
-from .conftest import arm_plant_maker
-from .localnode_drive import NMT_OPERATIONAL, LocalNodeRig, State
+from .localnode_drive import NMT_OPERATIONAL, LocalNodeRig, State, arm_plant_maker
 
 LAW = "adaptive"
 PERIODS = 2
