@@ -168,6 +168,20 @@ class LocalNodeJoint:
         self.limited = False
         self.node.add_write_callback(self._on_write)
         self._publish()
+        #: how long the SDO server takes to answer (s): 0 answers at once, as canopen does; a
+        #: real drive's SDO runs beside its cyclic work and answers in ms (the request is
+        #: carried out at once, only the answer waits)
+        self.sdo_delay_s = 0.0
+        self._send_answer = self.node.sdo.send_response
+        self.node.sdo.send_response = self._answer  # type: ignore[method-assign]
+
+    def _answer(self, response: bytes | bytearray) -> None:
+        if self.sdo_delay_s <= 0:
+            self._send_answer(response)
+            return
+        t = threading.Timer(self.sdo_delay_s, self._send_answer, [bytes(response)])
+        t.daemon = True
+        t.start()
 
     # the dictionary, typed by the EDS (canopen's encode_raw)
     def _put(self, index: int, sub: int, value: int) -> None:

@@ -8,6 +8,7 @@ compared with the project's own emulator under the same master.
 from __future__ import annotations
 
 import dataclasses
+import time
 import uuid
 
 import can
@@ -131,3 +132,37 @@ def test_experiment_agrees_with_the_emulator(runs):
     f, o = foreign["runs"][LAW], ours["runs"][LAW]
     np.testing.assert_allclose(f["rms_s_per_period"], o["rms_s_per_period"], rtol=1e-9)
     np.testing.assert_allclose(f["p_hat_final"], o["p_hat_final"], rtol=1e-9)
+
+
+def test_slow_sdo_answers(foreign_arm, short_cfg):
+    """A drive whose SDO answers take 10 ms (they run beside its cyclic work) is brought up,
+    run and left safe; bring-up waits for each answer in turn (about 100 transfers here)."""
+    rig = foreign_arm.rig
+    for j in rig.joints:
+        j.sdo_delay_s = 0.010
+    with Master(foreign_arm.bus, master_config(short_cfg)) as master:
+        master.bring_up()
+        assert all(j.state == State.ENABLED for j in rig.joints)
+        for _ in range(3):
+            master.exchange(DriveCommands(np.zeros(2)))
+    assert not master.shutdown_report.problems, master.shutdown_report
+    for j in rig.joints:
+        assert j.state == State.SWITCH_ON_DISABLED and j.get(0x1016, 1) == 0
+
+
+@pytest.mark.xfail(strict=True, reason="Master._make_safe (hilbridge/master/master.py) stops a node's SDO "
+                   "steps at the first failure: a quick-stop write unanswered within shutdown_sdo_timeout_s "
+                   "(0.1 s, not in the YAML) skips 'disable voltage' and the disarming of 0x1016:01")
+def test_shutdown_with_answers_slower_than_its_timeout_still_disarms_the_consumer(foreign_arm, short_cfg):
+    """SDO answers of 150 ms in the shutdown (a drive busy, or a loaded bus): every safe-state
+    write is still made, so the drive does not fault on the master heartbeat that stops with us."""
+    rig = foreign_arm.rig
+    with Master(foreign_arm.bus, master_config(short_cfg)) as master:
+        master.bring_up()
+        master.exchange(DriveCommands(np.zeros(2)))
+        for j in rig.joints:
+            j.sdo_delay_s = 0.150
+    time.sleep(0.2)  # the last answers
+    for j in rig.joints:
+        assert j.state == State.SWITCH_ON_DISABLED and j.node.nmt.state == "PRE-OPERATIONAL"
+        assert j.get(0x1016, 1) == 0, f"node {j.node.id}: consumer still armed: 0x{j.get(0x1016, 1):08X}"
