@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 import can
 
-from hilbridge.errors import HilbridgeError, SdoAbortError, without_node
+from hilbridge.errors import HilbridgeError, without_node
 from hilbridge.protocol import codec
 from hilbridge.protocol.cia402 import Command
 from hilbridge.protocol.constants import OD_CONSUMER_HEARTBEAT, OD_CONTROLWORD, NmtCommand
@@ -219,15 +219,17 @@ class Master:
         for n in nodes:
             sdo = self.sdos[n]
             sdo.timeout_s = self.config.shutdown_sdo_timeout_s
-            try:
-                sdo.write(OD_CONTROLWORD, 0, Command.QUICK_STOP)
-                sdo.write(OD_CONTROLWORD, 0, Command.DISABLE_VOLTAGE)
-                # the master heartbeat stops with us: disarm the consumer so the drive does not fault on it
-                sdo.write(OD_CONSUMER_HEARTBEAT, 1, 0)
-            except SdoAbortError as exc:
-                rep.problems.append(f"node {n}: {without_node(exc, n)}")
-            except (HilbridgeError, can.CanError) as exc:
-                rep.problems.append(f"node {n}: {without_node(exc, n)}")
+            # each step on its own: a write answered later than the short timeout (a busy or slow
+            # drive carries it out all the same) must not skip the next ones, least of all the
+            # disarming of the consumer of the master heartbeat, which stops with us (else the
+            # drive faults on it after the run); a dead node costs one timeout per step
+            steps = ((OD_CONTROLWORD, 0, Command.QUICK_STOP), (OD_CONTROLWORD, 0, Command.DISABLE_VOLTAGE),
+                     (OD_CONSUMER_HEARTBEAT, 1, 0))
+            for index, sub, value in steps:
+                try:
+                    sdo.write(index, sub, value)
+                except (HilbridgeError, can.CanError) as exc:
+                    rep.problems.append(f"node {n}: {without_node(exc, n)}")
         for n in nodes:
             try:
                 self.nmt.command(NmtCommand.PRE_OPERATIONAL, n)

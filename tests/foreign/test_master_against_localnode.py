@@ -150,12 +150,11 @@ def test_slow_sdo_answers(foreign_arm, short_cfg):
         assert j.state == State.SWITCH_ON_DISABLED and j.get(0x1016, 1) == 0
 
 
-@pytest.mark.xfail(strict=True, reason="Master._make_safe (hilbridge/master/master.py) stops a node's SDO "
-                   "steps at the first failure: a quick-stop write unanswered within shutdown_sdo_timeout_s "
-                   "(0.1 s, not in the YAML) skips 'disable voltage' and the disarming of 0x1016:01")
 def test_shutdown_with_answers_slower_than_its_timeout_still_disarms_the_consumer(foreign_arm, short_cfg):
-    """SDO answers of 150 ms in the shutdown (a drive busy, or a loaded bus): every safe-state
-    write is still made, so the drive does not fault on the master heartbeat that stops with us."""
+    """SDO answers of 150 ms in the shutdown (a drive busy, or a loaded bus), later than the
+    shutdown's SDO timeout (0.1 s): every safe-state write is still made, so the drive does not
+    fault on the master heartbeat that stops with us (the master used to stop a node's steps at
+    the first timeout and left 0x1016:01 armed)."""
     rig = foreign_arm.rig
     with Master(foreign_arm.bus, master_config(short_cfg)) as master:
         master.bring_up()
