@@ -273,6 +273,15 @@ def realtime_1khz(seconds: float, floor_s: float) -> dict[str, Any]:
         return _figures(_in_process(Path(tmp) / "run", seconds, floor_s), where="in-process")
 
 
+def compare(variants: dict[str, dict], seconds: float, floor_s: float) -> dict[str, dict] | None:
+    """The real-time run once per variant (``{"fw": [...], "hb": [...], "spin_s": ...}``: extra
+    options of firmware-sim and ``hilbridge run``, as :data:`MEANS_ALL`), in one namespace, one
+    after the other: each variant's figures (those of :func:`realtime_1khz`); None: no namespace."""
+    with tempfile.TemporaryDirectory(prefix="hilbridge-rt-") as tmp:
+        results = _in_namespace(variants, seconds, floor_s, Path(tmp))
+        return None if results is None else {name: _figures(s, where="netns") for name, s in results.items()}
+
+
 def means(seconds: float = 5.0, floor_s: float = 2.0) -> dict[str, Any]:
     """What each means bought: the real-time run once per step of :data:`MEANS_STEPS` (each with
     the steps before it), in one namespace, one after the other; per step the figures of

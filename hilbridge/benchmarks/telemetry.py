@@ -171,8 +171,44 @@ def measure(quick: bool = False) -> dict[str, Any]:
 TARGET_US = 10.0
 
 
-if __name__ == "__main__":
-    import json
-    import sys
+def realtime(quick: bool = False) -> dict[str, Any]:
+    """The real-time 1 kHz run of :mod:`hilbridge.benchmarks.realtime` (every means, firmware-sim in
+    its own process, in a private network namespace) twice, one after the other: without telemetry
+    and with ``--rerun save FILE``; each one's figures (missed cycles, SYNC lateness, the floor of
+    the same run, its checks), and for the run with telemetry the recording's rows against its
+    cycles (``telemetry_rows``: the cycles of the recording's ``adaptive/joint/<first>/position``).
+    Quick: 5 s each (2 s of floor); full: 60 s (5 s of floor). Not in :func:`measure`: it takes
+    the quiet machine's real time, so it runs when asked (``--realtime``)."""
+    from hilbridge.benchmarks import realtime as rt
+    from hilbridge.telemetry import entities as ent
+    from hilbridge.telemetry import readback
 
-    print(json.dumps(measure(quick="--quick" in sys.argv), indent=2))
+    seconds, floor_s = (5.0, 2.0) if quick else (60.0, 5.0)
+    with tempfile.TemporaryDirectory(prefix="hilbridge-rt-telemetry-") as tmp:
+        rrd = Path(tmp) / "telemetry.rrd"
+        hb: list[str] = list(rt.MEANS_ALL["hb"] or [])
+        with_telemetry = dict(rt.MEANS_ALL, hb=[*hb, "--rerun", "save", str(rrd)])
+        figures = rt.compare({"without_telemetry": rt.MEANS_ALL, "with_telemetry": with_telemetry}, seconds, floor_s)
+        if figures is None:
+            return {"realtime_telemetry": {"note": "no private network namespace here (tools/netns-run): not run"}}
+        on = figures["with_telemetry"]
+        rows = 0
+        if rrd.exists():
+            joint = load_config().robot.joints[0].name
+            rows = len(readback.read(rrd).cycles.get(ent.joint("adaptive", joint, "position"), ()))
+        on["telemetry_rows"] = rows
+        on["telemetry_complete"] = bool(rows > 0 and rows == on["cycles"])
+    return {"realtime_telemetry": figures}
+
+
+if __name__ == "__main__":
+    import argparse
+    import json
+
+    ap = argparse.ArgumentParser(prog="python -m hilbridge.benchmarks.telemetry",
+                                 description="What the rerun telemetry costs the control loop (see the module docstring).")
+    ap.add_argument("--quick", action="store_true", help="short runs (6 pairs of 2 s instead of 15 of 5 s; 5 s of real time)")
+    ap.add_argument("--realtime", action="store_true",
+                    help="instead: the real-time 1 kHz run without and with --rerun save, one after the other")
+    args = ap.parse_args()
+    print(json.dumps(realtime(args.quick) if args.realtime else measure(quick=args.quick), indent=2))

@@ -27,6 +27,8 @@ from collections.abc import Sequence
 
 import rerun.blueprint as rrb
 
+from hilbridge.rerunio import CYCLE, TIME  # the timelines, shared with the drive side
+
 #: the per-joint plots: entity leaf -> series names (the order of the values sent)
 JOINT_SERIES: dict[str, tuple[str, ...]] = {
     "position": ("q", "q_d", "theta"),
@@ -45,9 +47,6 @@ BUS_SERIES: dict[str, tuple[str, ...]] = {
     "tpdo_arrival_us": ("last TPDO after SYNC", "RPDOs after SYNC"),
     "misses": ("missing TPDOs", "late TPDOs", "late SYNCs", "skipped ticks", "stale cycles"),
 }
-
-CYCLE = "cycle"
-TIME = "time"
 
 
 def joint(law: str, joint_name: str, leaf: str) -> str:

@@ -17,27 +17,22 @@ the laws told apart by entity path):
 
 from __future__ import annotations
 
-import argparse
 import contextlib
-import os
 import shutil
-import signal
-import socket
 import subprocess
 import sys
-import time
 import uuid
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
-from urllib.parse import urlparse
 
 from hilbridge.errors import ConfigError
+# the option and the endpoints are shared with firmware-sim's drive side (the core module)
+from hilbridge.rerunio import (DEFAULT_FILE, MODES, add_arguments, free_port, host_port, in_background_thread,
+                               listening, parse_choice, rerun_executable, serve_web_viewer, spawn_viewer, stop_group)
 
-MODES = ("off", "save", "connect", "spawn", "serve")
 APPLICATION_ID = "hilbridge"
-DEFAULT_FILE = "telemetry.rrd"
 #: how often a run's new rows are sent (s): the longest the issue allows (20-100 ms), because the
 #: cost of a flush is mostly fixed, whatever its rows (the telemetry thread's CPU per cycle is
 #: ``telemetry_thread_us_per_cycle`` of hilbridge.benchmarks.telemetry, docs/telemetry.md)
@@ -63,104 +58,6 @@ class TelemetrySpec:
     recording_id: str
     application_id: str = APPLICATION_ID
     flush_s: float = FLUSH_S
-
-
-def add_arguments(parser: argparse.ArgumentParser, *, default_save: bool) -> None:
-    """The ``--rerun`` option (``default_save``: the demo's default, ``save <out>/telemetry.rrd``)."""
-    default = f"save <out>/{DEFAULT_FILE}" if default_save else "off"
-    parser.add_argument(
-        "--rerun", nargs="+", metavar="MODE", action=_RerunAction,
-        help="live telemetry and recording in rerun: 'spawn' (a native viewer), 'connect URL' "
-             "(rerun+http://HOST:PORT/proxy), 'save FILE' (.rrd), 'serve' (web viewer on 127.0.0.1, "
-             f"kept up until Ctrl-C after the run) or 'off' (default: {default}; docs/telemetry.md)")
-
-
-class _RerunAction(argparse.Action):
-    """Checks the words when the command line is parsed: a bad choice is the parser's one-line error."""
-
-    def __call__(self, parser, namespace, values, option_string=None):
-        words = list(values) if isinstance(values, (list, tuple)) else [str(values)]
-        try:
-            parse_choice(words, out_dir=".", default_save=False)
-        except ConfigError as err:
-            parser.error(str(err))
-        setattr(namespace, self.dest, words)
-
-
-def parse_choice(words: Sequence[str] | None, *, out_dir: str | Path, default_save: bool) -> tuple[str, str | None]:
-    """(mode, argument) of ``--rerun`` words; ConfigError (one line) for a bad one."""
-    if not words:
-        return ("save", str(Path(out_dir) / DEFAULT_FILE)) if default_save else ("off", None)
-    mode, rest = words[0], list(words[1:])
-    if mode not in MODES:
-        raise ConfigError(f"--rerun: unknown mode {mode!r}; choose from {list(MODES)}")
-    needs = {"save": "FILE", "connect": "URL"}
-    if mode in needs:
-        if len(rest) != 1:
-            raise ConfigError(f"--rerun {mode} takes one {needs[mode]}, got {rest or 'none'}")
-        return mode, rest[0]
-    if rest:
-        raise ConfigError(f"--rerun {mode} takes no argument, got {rest}")
-    return mode, None
-
-
-def _host_port(url: str) -> tuple[str, int]:
-    u = urlparse(url)
-    if u.scheme not in ("rerun", "rerun+http", "rerun+https") or not u.hostname or u.path.rstrip("/") != "/proxy":
-        raise ConfigError(f"--rerun connect: {url!r} is not a rerun URL (rerun+http://HOST:PORT/proxy)")
-    return u.hostname, u.port or (443 if u.scheme == "rerun+https" else 9876)
-
-
-def listening(host: str, port: int, timeout_s: float = 1.0) -> bool:
-    """Whether something accepts TCP connections at host:port."""
-    try:
-        with socket.create_connection((host, port), timeout=timeout_s):
-            return True
-    except OSError:
-        return False
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def _wait_listening(port: int, timeout_s: float, proc: subprocess.Popen | None = None) -> bool:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if listening("127.0.0.1", port, 0.2):
-            return True
-        if proc is not None and proc.poll() is not None:
-            return False
-        time.sleep(0.1)
-    return False
-
-
-def rerun_executable() -> str | None:
-    """The ``rerun`` command of this environment (next to the Python that runs us), else on PATH."""
-    beside = Path(sys.executable).with_name("rerun")
-    return str(beside) if beside.is_file() else shutil.which("rerun")
-
-
-def _stop_group(proc: subprocess.Popen) -> None:
-    """Stop a process started in its own session and everything it started (the ``rerun`` command
-    is a Python launcher that runs the viewer binary as its child): SIGTERM to the group, SIGKILL
-    after 5 s, until no process of the group is left."""
-    for sig in (signal.SIGTERM, signal.SIGKILL):
-        try:
-            os.killpg(proc.pid, sig)
-        except (ProcessLookupError, PermissionError):
-            proc.poll()
-            return
-        end = time.monotonic() + 5.0
-        while time.monotonic() < end:
-            proc.poll()  # reap the launcher: a zombie still counts as a member of the group
-            try:
-                os.killpg(proc.pid, 0)
-            except (ProcessLookupError, PermissionError):
-                return
-            time.sleep(0.05)
 
 
 class TelemetrySession:
@@ -204,7 +101,7 @@ class TelemetrySession:
             return self
         if mode == "connect":
             assert arg is not None
-            host, port = _host_port(arg)
+            host, port = host_port(arg)
             if not listening(host, port):
                 say(f"telemetry off: nobody listens at {arg} (start a viewer: 'rerun', or use --rerun spawn)")
                 return self
@@ -233,7 +130,7 @@ class TelemetrySession:
                     say(f"the web viewer stays up at {self.web_url} until Ctrl-C")
                     with contextlib.suppress(KeyboardInterrupt):
                         self._server.wait()
-                _stop_group(self._server)
+                stop_group(self._server)
 
     def __enter__(self) -> "TelemetrySession":
         return self.open()
@@ -242,51 +139,14 @@ class TelemetrySession:
         self.close()
 
     # --- the endpoints ---------------------------------------------------------------------------
-    #: a native viewer without a display opens its port, then exits: alive this long after, it runs
-    SPAWN_SETTLE_S = 3.0
-
     def _spawn(self) -> str | None:
-        exe = rerun_executable()
-        if exe is None:
-            say("telemetry off: no 'rerun' viewer executable found (pip install rerun-sdk)")
-            return None
-        if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
-            say("telemetry off: no display for a native viewer (DISPLAY is not set); "
-                "use --rerun serve (web viewer) or --rerun save FILE")
-            return None
-        port = free_port()
-        proc = subprocess.Popen([exe, "--port", str(port), "--expect-data-soon"], stdout=subprocess.DEVNULL,
-                                stderr=subprocess.DEVNULL, start_new_session=True)
-        started = _wait_listening(port, 10.0, proc)
-        if started:
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                proc.wait(self.SPAWN_SETTLE_S)
-        if not started or proc.poll() is not None:
-            say("telemetry off: the viewer did not start (no display? try --rerun serve or --rerun save FILE)")
-            _stop_group(proc)
-            return None
-        url = f"rerun+http://127.0.0.1:{port}/proxy"
-        say(f"telemetry: a viewer is up at {url} (process {proc.pid}; it stays open after the run)")
-        return url
+        return spawn_viewer(say)
 
     def _serve(self) -> str | None:
-        exe = rerun_executable()
-        if exe is None:
-            say("telemetry off: no 'rerun' executable found to serve the web viewer")
+        served = serve_web_viewer(say)
+        if served is None:
             return None
-        port, web = free_port(), free_port()
-        # localhost only: the proxy and the page are not reachable from other machines
-        proc = subprocess.Popen([exe, "--serve-web", "--bind", "127.0.0.1", "--port", str(port),
-                                 "--web-viewer-port", str(web)], stdout=subprocess.DEVNULL,
-                                stderr=subprocess.DEVNULL, start_new_session=True)
-        if not (_wait_listening(port, 10.0, proc) and _wait_listening(web, 10.0, proc)):
-            say("telemetry off: 'rerun --serve-web' did not start")
-            _stop_group(proc)
-            return None
-        self._server = proc
-        url = f"rerun+http://127.0.0.1:{port}/proxy"
-        self.web_url = f"http://127.0.0.1:{web}/?url={url}"
-        say(f"telemetry: the web viewer is at {self.web_url}")
+        url, self.web_url, self._server = served
         return url
 
     def _stream(self) -> Any:
@@ -388,14 +248,21 @@ def prepare_run(spec: TelemetrySpec, law: str, cfg: Any) -> tuple[Any, Any] | No
     try:
         import rerun as rr
 
-        from . import stream  # noqa: F401 - imported now, not while the drives run
+        from . import stream  # imported now, not while the drives run
         from .robot3d import robot3d_for
 
-        rec = rr.RecordingStream(spec.application_id, recording_id=spec.recording_id, send_properties=False)
-        if spec.mode == "save":
-            rec.save(Path(spec.target) / f"{law}.rrd")
-        else:
-            rec.connect_grpc(spec.target)
+        def make() -> Any:
+            rec = rr.RecordingStream(spec.application_id, recording_id=spec.recording_id, send_properties=False)
+            if spec.mode == "save":
+                rec.save(Path(spec.target) / f"{law}.rrd")
+            else:
+                rec.connect_grpc(spec.target)
+            return rec
+
+        # made in a thread off the real-time policy and CPU: the threads rerun starts for the stream
+        # (its encoder, the file or network sink) inherit that thread's, not the cycle thread's
+        rec = in_background_thread(make)
+        in_background_thread(stream.warm_up)
         return rec, robot3d_for(law, cfg)
     except Exception as err:  # noqa: BLE001 - telemetry never stops a run
         say(f"{law}: telemetry off: {type(err).__name__}: {err}")
@@ -422,4 +289,4 @@ def open_run(spec: TelemetrySpec, law: str, cfg: Any, link: Any) -> Any:
 
 
 __all__ = ["MODES", "TelemetrySpec", "TelemetrySession", "add_arguments", "parse_choice", "open_run",
-           "telemetry_maker", "wrap_factory", "listening", "free_port"]
+           "telemetry_maker", "wrap_factory", "listening", "free_port", "rerun_executable"]

@@ -24,6 +24,7 @@ import rerun as rr
 from hilbridge.protocol import busload, codec
 from hilbridge.protocol.constants import FunctionCode, describe
 from hilbridge.protocol.frames import Frame
+from hilbridge.rerunio import background_thread_settings
 
 from . import columns as col
 from . import entities as ent
@@ -32,6 +33,32 @@ from .robot3d import Robot3D
 
 def say(text: str) -> None:
     print(f"[hilbridge] {text}", file=sys.stderr, flush=True)
+
+
+def _yield() -> None:
+    """Let go of the interpreter lock between the steps of a flush: the cycle thread, if it
+    waits for it, takes it now instead of after the interpreter's switch interval (5 ms), so
+    that a flush delays a cycle by one step's Python work at most, not by the whole flush's."""
+    time.sleep(0)
+
+
+def warm_up() -> None:
+    """Every kind of call a flush makes, once, into a throwaway recording in memory: the first
+    flush of a process pays rerun's and pyarrow's lazy imports and first calls (tens of ms here,
+    holding the interpreter lock); made before the drives are brought up, no cycle pays them."""
+    rec = rr.RecordingStream("hilbridge-warm-up", send_properties=False)
+    rec.memory_recording()
+    cycles = np.arange(3, dtype=np.int64)
+    block = col.Block(cycles, 0.001)
+    block.scalars("warm_up/scalars", np.zeros((3, 2)))
+    block.transforms("warm_up/transform", np.zeros(3), np.tile([0.0, 0.0, 0.0, 1.0], (3, 1)), "a", "b")
+    block.send(rec)
+    rec.send_columns("warm_up/state", indexes=col.index_columns(cycles[:1], 0.001),
+                     columns=rr.StateChange.columns(state=["x"]))
+    rec.send_columns("warm_up/events", indexes=col.index_columns(cycles[:1], 0.001),
+                     columns=rr.TextLog.columns(text=["x"], level=["INFO"]))
+    rec.flush(timeout_sec=5.0)
+    rec.disconnect()
 
 
 class RunTelemetry:
@@ -129,6 +156,7 @@ class RunTelemetry:
 
     # --- the thread ---------------------------------------------------------------------------
     def _loop(self) -> None:
+        background_thread_settings()  # never at the cycle thread's real-time priority, on its CPU
         cpu0 = time.thread_time()
         try:
             while not self._stop.wait(self.flush_s):
@@ -172,6 +200,7 @@ class RunTelemetry:
         adapting = None
         if srows is not None:
             srows.fill(a, b)
+            _yield()
             signals.update(e=srows.q_error[rows], v_est=srows.v_est[rows], tau_d=srows.tau_d[rows],
                            torque=srows.torque_clamped[rows], desired=srows.desired_clamped[rows])
             adapting = srows.adapting[rows]
@@ -184,12 +213,15 @@ class RunTelemetry:
             block.scalars(ent.bus(law, "sync_late_us"), timing.sync_late_s[rows] * 1e6)
             block.scalars(ent.bus(law, "tpdo_arrival_us"),
                           np.stack([timing.tpdo_after_sync_s[rows], timing.rpdo_after_sync_s[rows]], axis=1) * 1e6)
+        _yield()
         block.send(self.rec)
+        _yield()
         if "statusword" in meas:
             col.send_drive_states(self.rec, self.law, self.node_ids, cycles, self.period_s, meas["statusword"][rows],
                                   self._states)
         if self.robot3d is not None:
             self.robot3d.send_block(self.rec, cycles, self.period_s, run.q[rows], signals.get("theta"))
+            _yield()
         self.sent = b
         self._send_bus(int(cycles[-1]))
 
@@ -262,4 +294,4 @@ class RunTelemetry:
                                   columns=rr.TextLog.columns(text=[text], level=[level]))
 
 
-__all__ = ["RunTelemetry", "say"]
+__all__ = ["RunTelemetry", "say", "warm_up"]
