@@ -10,6 +10,7 @@ final counters are printed.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import signal
 import sys
 import threading
@@ -18,7 +19,7 @@ import time
 import can
 
 from hilbridge import version_line
-from hilbridge import rt
+from hilbridge import rerunio, rt
 from hilbridge.busopen import (OneLineErrorParser, add_bus_arguments, debug_wanted, one_line_warnings, open_bus,
                               report_error, settings_from_namespace)
 
@@ -61,6 +62,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--status-s", type=float, default=5.0, help="print counters every this many seconds (0: never)")
     p.add_argument("--ready-file", help="write this file once the drives are on the bus (for scripts)")
     rt.add_realtime_arguments(p)  # give the master the other CPU (hilbridge run --cpu)
+    rerunio.add_arguments(p, default_save=False)  # the drive side (firmware_sim.telemetry, docs/telemetry.md)
     add_bus_arguments(p)
     return p
 
@@ -104,13 +106,24 @@ def _run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, on_signal)
     host_cls = _make_host_class()
     clock = args.clock or cfg.bus.clock
+    mode, target = rerunio.parse_choice(args.rerun, out_dir=".", default_save=False)
+    tel: contextlib.AbstractContextManager = contextlib.nullcontext(None)
+    if mode != "off":  # imported only when asked: the first import of rerun takes seconds
+        from firmware_sim.telemetry import DriveTelemetry, recording_host
+
+        host_cls = recording_host(host_cls)
+        tel = DriveTelemetry(mode, target, node_ids=tuple(cfg.node_ids), period_s=cfg.control.period_s,
+                             joint_names=tuple(j.name for j in cfg.robot.joints))
     t0 = time.monotonic()
     try:
         # tick_s: heartbeats and timeouts are checked every 10 ms (their times are >= 100 ms); a finer
         # tick only costs context switches, which are expensive under User-Mode Linux
         host = host_cls(bus, plant, cfg.node_ids, cfg.control.period_s, clock=clock, tick_s=0.01,
                         reset_plant=lambda: plant.reset_at_rest(start))
-        with host:
+        with tel as telemetry, host:
+            if telemetry is not None and telemetry.rec is not None:
+                host.recorder = telemetry.recorder
+                telemetry.start()
             print(f"firmware-sim: {len(cfg.node_ids)} drives (nodes {list(cfg.node_ids)}) of {cfg.robot.name} on "
                   f"{settings.describe()}, {clock} clock, period {cfg.control.period_s * 1e3:g} ms"
                   + (f" ({', '.join(applied)})" if applied else ""),

@@ -15,9 +15,9 @@ import numpy as np
 import rerun as rr
 
 from hilbridge.protocol.cia402 import state_from_statusword
-from hilbridge.protocol.constants import Cia402State, NmtState
 from hilbridge.errors import ProtocolError
-from hilbridge.rerunio import Block, index_columns
+from hilbridge.rerunarrow import Block, index_columns
+from hilbridge.rerunio import nmt_name, state_name
 
 from . import entities as ent
 
@@ -59,25 +59,14 @@ def add_adaptation(block: Block, law: str, params: Sequence[str], p_hat: np.ndar
         block.scalars(ent.adaptation(law, "adapting"), adapting.astype(np.float64))
 
 
-_STATE_NAMES = {s: s.name.replace("_", " ").lower() for s in Cia402State}
-_NMT_NAMES = {s: s.name.replace("_", "-").lower() for s in NmtState}
-
-
 def cia402_name(word: int) -> str | None:
     """The CiA 402 state a statusword reports (None: stale, -1, or a word of no state)."""
     if word < 0:
         return None
     try:
-        return _STATE_NAMES[state_from_statusword(int(word))]
+        return state_name(state_from_statusword(int(word)))
     except ProtocolError:
         return f"statusword 0x{int(word):04X}"
-
-
-def nmt_name(state: int) -> str:
-    try:
-        return _NMT_NAMES[NmtState(state)]
-    except ValueError:
-        return f"NMT 0x{state:02X}"
 
 
 def send_drive_states(rec: rr.RecordingStream, law: str, node_ids: Sequence[int], cycles: np.ndarray,

@@ -27,7 +27,7 @@ from collections.abc import Sequence
 
 import rerun.blueprint as rrb
 
-from hilbridge.rerunio import CYCLE, TIME  # the timelines, shared with the drive side
+from hilbridge.rerunarrow import CYCLE, TIME  # the timelines, shared with the drive side
 
 #: the per-joint plots: entity leaf -> series names (the order of the values sent)
 JOINT_SERIES: dict[str, tuple[str, ...]] = {

@@ -242,26 +242,31 @@ def wrap_factory(factory: Callable[..., Any], cfg: Any, spec: TelemetrySpec) -> 
     return wrapped
 
 
+def open_stream(spec: TelemetrySpec, name: str) -> Any:
+    """The recording stream of one part (a law) as ``spec`` says: ``<target>/<name>.rrd`` or the URL.
+    Made in a thread off the real-time policy and CPU: the threads rerun starts for the stream (its
+    encoder, the file or network sink) inherit that thread's, not the cycle thread's."""
+    import rerun as rr
+
+    def make() -> Any:
+        rec = rr.RecordingStream(spec.application_id, recording_id=spec.recording_id, send_properties=False)
+        if spec.mode == "save":
+            rec.save(Path(spec.target) / f"{name}.rrd")
+        else:
+            rec.connect_grpc(spec.target)
+        return rec
+
+    return in_background_thread(make)
+
+
 def prepare_run(spec: TelemetrySpec, law: str, cfg: Any) -> tuple[Any, Any] | None:
     """The recording stream of one law (its sink as ``spec`` says) and its 3D view; None (said
     once) if it cannot be made."""
     try:
-        import rerun as rr
-
-        from . import stream  # imported now, not while the drives run
+        from . import stream  # imported now (and rerun with it), not while the drives run
         from .robot3d import robot3d_for
 
-        def make() -> Any:
-            rec = rr.RecordingStream(spec.application_id, recording_id=spec.recording_id, send_properties=False)
-            if spec.mode == "save":
-                rec.save(Path(spec.target) / f"{law}.rrd")
-            else:
-                rec.connect_grpc(spec.target)
-            return rec
-
-        # made in a thread off the real-time policy and CPU: the threads rerun starts for the stream
-        # (its encoder, the file or network sink) inherit that thread's, not the cycle thread's
-        rec = in_background_thread(make)
+        rec = open_stream(spec, law)
         in_background_thread(stream.warm_up)
         return rec, robot3d_for(law, cfg)
     except Exception as err:  # noqa: BLE001 - telemetry never stops a run
@@ -289,4 +294,4 @@ def open_run(spec: TelemetrySpec, law: str, cfg: Any, link: Any) -> Any:
 
 
 __all__ = ["MODES", "TelemetrySpec", "TelemetrySession", "add_arguments", "parse_choice", "open_run",
-           "telemetry_maker", "wrap_factory", "listening", "free_port", "rerun_executable"]
+           "telemetry_maker", "wrap_factory", "listening", "free_port", "rerun_executable", "open_stream"]

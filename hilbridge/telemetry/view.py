@@ -37,7 +37,7 @@ from hilbridge.signals import DriveMeasurements
 
 from . import columns as col
 from . import entities as ent
-from .options import TelemetrySession, parse_choice, say
+from .options import TelemetrySession, open_stream, parse_choice, say
 from .robot3d import robot3d_for
 
 #: rows sent to rerun at a time (the viewer gets a long log in pieces, not in one message)
@@ -93,16 +93,8 @@ def _law_of(log: Path, law: str | None) -> str | None:
 
 
 def _stream(session: TelemetrySession, name: str) -> Any:
-    import rerun as rr
-
-    spec = session.spec
-    assert spec is not None
-    rec = rr.RecordingStream(spec.application_id, recording_id=spec.recording_id, send_properties=False)
-    if spec.mode == "save":
-        rec.save(Path(spec.target) / f"{name}.rrd")
-    else:
-        rec.connect_grpc(spec.target)
-    return rec
+    assert session.spec is not None
+    return open_stream(session.spec, name)
 
 
 def recompute(cfg: Any, robot: Any, law: str, traj: Any, run: ReplayedRun) -> dict[str, np.ndarray]:
