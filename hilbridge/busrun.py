@@ -34,6 +34,7 @@ from hilbridge.config import UNTIMED_INTERFACES, HilConfig
 from hilbridge.errors import BringUpError, BusError, BusLoadError, BusTimeoutError, NodeFaultError, ProtocolError
 from hilbridge.experiment.interrupt import deferred
 from hilbridge.experiment.interrupt import describe as describe_interrupt
+from hilbridge.control.laws import torque_sensor_note
 from hilbridge.master import BringUpConfig, ClockMode, Master, MasterConfig
 from hilbridge.master.plausibility import torque_plausibility
 from hilbridge.protocol import busload
@@ -57,19 +58,25 @@ def drive_identity() -> tuple[int, int]:
 def master_config(cfg: HilConfig) -> MasterConfig:
     vendor, product = drive_identity()
     b = cfg.bus
+    bindings = cfg.drive_bindings()
+    # a node of another drive type is expected to have the identity in its own EDS
+    identities = {n: (int(d.dictionary.get(0x1018, 1).default), int(d.dictionary.get(0x1018, 2).default))  # type: ignore[union-attr, arg-type]
+                  for n, d in bindings.items() if d.profile.name != "ours"
+                  and b.vendor_id is None and b.product_code is None}
     vendor = b.vendor_id if b.vendor_id is not None else vendor
     product = b.product_code if b.product_code is not None else product
     bring = BringUpConfig(node_ids=cfg.node_ids, vendor_id=vendor, product_code=product,
                           torque_limits_nm=tuple(float(j.torque_limit_nm) for j in cfg.robot.joints),
                           master_id=b.master_node_id, master_heartbeat_s=b.heartbeat_period_s,
-                          consumer_time_s=b.heartbeat_timeout_s,
+                          consumer_time_s=b.heartbeat_timeout_s, identities=identities,
                           link_speed_limit_rad_per_s=cfg.plausibility.link_speed_limit_rad_per_s,
                           deflection_limit_rad=cfg.plausibility.deflection_limit_rad)
     mode = ClockMode.LOCKSTEP if b.clock == "lockstep" else ClockMode.REALTIME
     return MasterConfig(bringup=bring, period_s=cfg.control.period_s, mode=mode,
                         deadline_s=b.tpdo_deadline_s if mode == ClockMode.LOCKSTEP else b.realtime_deadline_s,
                         max_consecutive_misses=b.max_consecutive_misses, max_stale_s=b.max_stale_s,
-                        spin_s=b.spin_s, pdo_layout=cfg.pdo_layout(), torque_plausibility=torque_plausibility(cfg))
+                        spin_s=b.spin_s, pdo_layout=cfg.pdo_layout(), torque_plausibility=torque_plausibility(cfg),
+                        drive_bindings=bindings)
 
 
 class BusLink:
@@ -202,7 +209,8 @@ def make_bus_factory(cfg: HilConfig, robot, *, out_dir: Path, embedded: bool, se
                 stack.callback(drive_bus.shutdown)
                 plant = build_plant(cfg)
                 plant.reset_at_rest(traj(0.0)[0])
-                host = DriveHost(drive_bus, plant, cfg.node_ids, cfg.control.period_s, clock=cfg.bus.clock)
+                host = DriveHost(drive_bus, plant, cfg.node_ids, cfg.control.period_s, clock=cfg.bus.clock,
+                                 profiles=cfg.drive_bindings())
                 stack.enter_context(host)
             else:
                 # power-cycle the drives (the emulator restarts its plant at rest) and let them boot
@@ -226,6 +234,12 @@ def make_bus_factory(cfg: HilConfig, robot, *, out_dir: Path, embedded: bool, se
             if not embedded:
                 print(f"[hilbridge] {law}: drives up in {time.monotonic() - t_up:.1f} s, running",
                       file=sys.stderr, flush=True)
+            for n, lines in master.report.kept_mappings.items():
+                for line in lines:
+                    print(f"[hilbridge] {law}: node {n}: {line}", file=sys.stderr, flush=True)
+            note = torque_sensor_note(cfg.torque_sensors(), cfg.node_ids)
+            if note is not None:
+                print(f"[hilbridge] {law}: {note}", file=sys.stderr, flush=True)
             yield BusLink(master, transport)
         except BaseException as exc:
             failure = exc

@@ -15,8 +15,9 @@ from typing import Literal, get_args
 
 from hilbridge.configio import build, read_yaml
 from hilbridge.errors import ConfigError, ProtocolError
-from hilbridge.protocol import busload, pdo
+from hilbridge.protocol import busload, pdo, profile
 from hilbridge.protocol.pdo import NodePdos
+from hilbridge.protocol.profile import DriveBinding
 from hilbridge.resources import package_path
 
 Vec3 = tuple[float, float, float]
@@ -286,6 +287,20 @@ class ExperimentConfig:
 
 
 @dataclass(frozen=True)
+class DriveConfig:
+    """The drive type of one node where it differs from ``bus.drive_profile``."""
+
+    node_id: int
+    """The node (one of ``bus.node_ids``)."""
+    profile: str = "ours"
+    """A shipped drive profile (``ours``, ``generic_cia402``) or the path of a profile file (YAML,
+    relative to the config file): which object of the drive's EDS carries each signal, and its
+    scale (docs/drives.md)."""
+    eds: str = ""
+    """The drive's EDS (relative to the config file); empty: the profile's own EDS."""
+
+
+@dataclass(frozen=True)
 class NodePdoConfig:
     """The TPDOs of one node where it differs from ``bus.pdo.tpdos``."""
 
@@ -373,6 +388,15 @@ class BusConfig:
     stalls of 0.2-0.25 s were measured on shared machines (a consumer time of 0.4 s stopped runs
     there with HEARTBEAT_LOST); a real cell may want it shorter. Must exceed the period."""
     pdo: PdoLayoutConfig = field(default_factory=PdoLayoutConfig)
+    drive_profile: str = "ours"
+    """The drive profile of every node not in ``drives``: a shipped one (``ours``, the hilbridge
+    joint; ``generic_cia402``, standard CiA 402 objects, no torque sensor) or the path of a
+    profile file (relative to the config file). Checked against the EDS on load."""
+    drive_eds: str = ""
+    """The EDS of every node not in ``drives`` (relative to the config file); empty: the
+    profile's own EDS."""
+    drives: tuple[DriveConfig, ...] = ()
+    """Per node, a drive profile and EDS other than ``drive_profile`` / ``drive_eds``."""
 
     def _validate(self) -> None:
         for nid in self.node_ids:
@@ -488,10 +512,44 @@ class HilConfig:
             per_node = {nid: p.tpdos for nid in self.node_ids}
         for node in p.nodes:
             per_node[node.node_id] = node.tpdos
-        return pdo.layout(self.node_ids, per_node, shared_rpdo=p.shared_rpdo)
+        return pdo.layout(self.node_ids, per_node, shared_rpdo=p.shared_rpdo, bindings=self.drive_bindings())
+
+    def drive_bindings(self) -> dict[int, DriveBinding]:
+        """Per node id, its drive profile checked against its EDS (validated on load)."""
+        base = str(Path(self.source_path).resolve().parent) if self.source_path else ""
+        per_node = {d.node_id: (d.profile, d.eds) for d in self.bus.drives}
+        out = {}
+        for n in self.node_ids:
+            name, eds = per_node.get(n, (self.bus.drive_profile, self.bus.drive_eds))
+            eds_path = str(Path(base) / eds) if eds and base and not Path(eds).is_absolute() else eds
+            try:
+                out[n] = profile.binding(name, n, eds_path, base)
+            except ProtocolError as err:
+                err.node_id = n  # type: ignore[attr-defined]  # which bus.drives entry (the check on load)
+                raise
+        return out
+
+    def torque_sensors(self) -> tuple[bool, ...]:
+        """Per joint, whether its drive measures the joint torque (else the controller estimates it)."""
+        b = self.drive_bindings()
+        return tuple(b[n].profile.torque_sensor for n in self.node_ids)
 
     def _validate_pdo_layout(self) -> None:
         p = self.bus.pdo
+        seen: set[int] = set()
+        for k, d in enumerate(self.bus.drives):
+            if d.node_id not in self.node_ids:
+                raise ConfigError(f"node {d.node_id} is not one of the joints' nodes {list(self.node_ids)}",
+                                  path=self.source_path, key=f"bus.drives[{k}].node_id")
+            if d.node_id in seen:
+                raise ConfigError(f"node {d.node_id} given twice", path=self.source_path, key=f"bus.drives[{k}].node_id")
+            seen.add(d.node_id)
+        try:
+            self.drive_bindings()
+        except ProtocolError as err:
+            bad = next((k for k, d in enumerate(self.bus.drives) if getattr(err, "node_id", None) == d.node_id), None)
+            raise ConfigError(str(err), path=self.source_path,
+                              key=f"bus.drives[{bad}]" if bad is not None else "bus.drive_profile") from err
         for k, node in enumerate(p.nodes):
             if node.node_id not in self.node_ids:
                 raise ConfigError(f"node {node.node_id} is not one of the joints' nodes {list(self.node_ids)}",

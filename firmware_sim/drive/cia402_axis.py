@@ -98,7 +98,9 @@ class Cia402Axis:
         self.internal_limit = False
         self._prev_cw = 0  # the controlword at the previous evaluation (edges: fault reset)
         self._fault_code: int | None = None  # a fault not yet reset
-        self._torque_source = OD_MOTOR_TORQUE_CMD
+        # a drive without the manufacturer's 0x2000 (the generic CiA 402 EDS) takes 0x6071 only
+        self._default_source = OD_MOTOR_TORQUE_CMD if _MOTOR_CMD in store.values else OD_TARGET_TORQUE
+        self._torque_source = self._default_source
         self._command_nm = 0.0  # the torque command taken at the last SYNC (N m, before the clamp)
         self._qs_fresh = False  # quick stop began in this SYNC period
         self.power_on()
@@ -108,7 +110,7 @@ class Cia402Axis:
         self.state = S.NOT_READY_TO_SWITCH_ON
         self._prev_cw = 0
         self._fault_code = None
-        self._torque_source = OD_MOTOR_TORQUE_CMD
+        self._torque_source = self._default_source
         self._command_nm = 0.0
         self.applied_torque_nm = 0.0
         self.internal_limit = False

@@ -47,6 +47,7 @@ from hilbridge.protocol import pdo
 from hilbridge.protocol.constants import COB_SYNC, Cia402State, EmcyCode
 from hilbridge.protocol.frames import Frame, from_message
 from hilbridge.protocol.own_echo import OwnEcho
+from hilbridge.protocol.profile import DriveBinding
 from hilbridge.signals import DriveMeasurements
 
 from .fault_hooks import FaultHooks
@@ -95,8 +96,12 @@ class DriveHost:
         period_s: control period (s), the plant's step per SYNC.
         clock: "lockstep" or "realtime" (see the module docstring).
         od_path: the EDS (default: the hilbridge joint drive).
-        layout: power-on PDO layout per node; default ``pdo.default_layout(node_ids)``;
-            ``{}`` keeps the EDS defaults.
+        layout: power-on PDO layout per node; default ``pdo.default_layout(node_ids)`` for the
+            nodes without a profile of their own; ``{}`` keeps the EDS defaults.
+        profiles: per node, its drive profile on its EDS (``HilConfig.drive_bindings()``): the
+            node runs that EDS and stores the plant's sample where the profile says. A node with
+            a profile other than ``ours`` powers up with its EDS's own PDOs, as a real drive does
+            (bring-up configures them, or keeps the fixed ones).
         tick_s: period of the heartbeat/timeout thread (s); None: no timer thread (nor, in
             realtime, plant thread): the caller calls :meth:`tick`.
         time_fn: the clock (s) of every timestamp the nodes get, of the delays of ``faults`` and
@@ -110,7 +115,7 @@ class DriveHost:
                  clock: Literal["lockstep", "realtime"] = "lockstep", od_path: str | Path | None = None,
                  log: logging.Logger | None = None, layout: Mapping[int, pdo.NodePdos] | None = None,
                  tick_s: float | None = 0.002, time_fn: Callable[[], float] = time.monotonic,
-                 hold_until_sync: bool = True):
+                 hold_until_sync: bool = True, profiles: Mapping[int, DriveBinding] | None = None):
         if clock not in ("lockstep", "realtime"):
             raise ConfigError(f"clock must be 'lockstep' or 'realtime', got {clock!r}", key="clock")
         if period_s <= 0:
@@ -123,10 +128,14 @@ class DriveHost:
         self.port = open_port(bus)  # the cheapest receive and send path of the backend (hilbridge.busport)
         self.node_ids = tuple(node_ids)
         self.log = log or logging.getLogger("firmware_sim.drive")
-        layout = pdo.default_layout(self.node_ids) if layout is None else layout
+        profiles = profiles or {}
+        if layout is None:
+            layout = {n: c for n, c in pdo.default_layout(self.node_ids).items()
+                      if n not in profiles or profiles[n].profile.name == "ours"}
         self.nodes = {
-            n: DriveNode(n, od_path=od_path, overrides=layout_overrides(layout[n]) if n in layout else None,
-                         period_s=period_s, log=self.log)
+            n: DriveNode(n, od_path=profiles[n].eds if n in profiles else od_path,
+                         overrides=layout_overrides(layout[n]) if n in layout else None,
+                         period_s=period_s, log=self.log, profile=profiles.get(n))
             for n in self.node_ids
         }
         self.counters = HostCounters()

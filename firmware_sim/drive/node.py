@@ -33,6 +33,7 @@ from hilbridge.protocol.constants import (
     OD_DEFLECTION_LIMIT, OD_LINK_SPEED_LIMIT, Cia402State, EmcyCode, FunctionCode, NmtState,
 )
 from hilbridge.protocol.frames import Frame
+from hilbridge.protocol.profile import DriveBinding
 
 from .cia402_axis import Cia402Axis
 from .counters import NodeCounters as NodeCounters
@@ -41,7 +42,7 @@ from .nmt_slave import NmtSlave
 from .objects import ObjectStore, Value, cached_dictionary
 from .pdo_engine import PdoEngine
 from .sample import JointSample as JointSample
-from .sample import store_sample
+from .sample import sample_plan, store_sample
 from .sdo_server import SdoServer
 from .sensor_faults import SensorFaults, implausible
 
@@ -66,11 +67,13 @@ class DriveNode:
         overrides: dictionary defaults replacing the EDS's, e.g. ``layout_overrides(...)``.
         period_s: the SYNC period (s), for the velocity actual value 0x606C.
         log: the logger (default ``firmware_sim.drive.node<id>``).
+        profile: the drive profile on ``od_path`` (:func:`hilbridge.protocol.profile.bind`):
+            which objects hold the plant's sample; None: the signal table's (the hilbridge joint).
     """
 
     def __init__(self, node_id: int, *, od_path: str | Path | None = None,
                  overrides: Mapping[tuple[int, int], Value] | None = None,
-                 period_s: float = 1e-3, log: logging.Logger | None = None):
+                 period_s: float = 1e-3, log: logging.Logger | None = None, profile: DriveBinding | None = None):
         self.node_id = node_id
         self.period_s = period_s
         self.log = log or logging.getLogger(f"firmware_sim.drive.node{node_id}")
@@ -90,6 +93,7 @@ class DriveNode:
                              on_comm_error=self.axis.comm_error)
         self.store.after_write[OD_FAULT_INJECTION] = lambda i, s, v: self.axis.fault(int(v))
         self._last_link_counts: int | None = None  # 0x6064 at the previous sample
+        self._sample_plan = sample_plan(profile)
         #: injected sensor faults (tests, fault campaigns: firmware_sim.drive.sensor_faults)
         self.sensor_faults = SensorFaults()
         self._last_link_rad: float | None = None  # the link position and time of the previous sample
@@ -157,7 +161,8 @@ class DriveNode:
                 sample = self.sensor_faults.apply(sample)
             self._check_sensors(sample, now_s)
             self._last_link_counts = store_sample(self.store, sample, self.counters, period_s=self.period_s,
-                                                  previous_link_counts=self._last_link_counts)
+                                                  previous_link_counts=self._last_link_counts,
+                                                  plan=self._sample_plan)
         self.pdo.apply_at_sync(now_s)
         self.axis.on_sync()
         self.pdo.transmit_at_sync(counter, now_s)

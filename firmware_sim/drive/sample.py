@@ -8,6 +8,13 @@ value in this drive's dictionary. Derived CiA 402 values are written too: 0x6064
 value and 0x60E4:01 additional position actual value (motor side), in counts of
 ``POSITION_RAD_PER_COUNT``, and 0x606C velocity actual value in counts/s, the backward difference
 of 0x6064 over one period.
+
+Which object holds which signal, and its scale, is the drive's profile
+(:mod:`hilbridge.protocol.profile`): :func:`sample_plan` of the node's binding; without one, the
+signal table's objects (the ``ours`` profile). A profile that maps 0x6064 or 0x60E4:01 itself (the
+generic CiA 402 drive: motor increments in 0x6064, the output encoder in 0x60E4:01) gets its
+values there and no derived ones; a scale by drive objects (0x608F, 0x6091, 0x6076) uses this
+drive's values of them at each sample, so a drive reconfigured by SDO reports in its new units.
 """
 
 from __future__ import annotations
@@ -18,6 +25,7 @@ import numpy as np
 
 from hilbridge.errors import NonFiniteSignalError, ProtocolError
 from hilbridge.protocol.constants import OD_ADDITIONAL_POSITION, OD_POSITION_ACTUAL, OD_VELOCITY_ACTUAL
+from hilbridge.protocol.profile import DriveBinding
 from hilbridge.protocol.signal_table import MEASURED, POSITION_RAD_PER_COUNT, Origin
 from hilbridge.signals import DriveMeasurements
 
@@ -28,8 +36,24 @@ from .objects import ObjectStore
 JointSample = Mapping[str, float]
 
 SENSED = tuple(s for s in MEASURED if s.origin is Origin.SENSOR)
-#: name -> (object key, resolution (per unit of the rated object if rated), rated key or None, low, high)
-_PLAN = {s.name: (s.key, s.resolution, s.rated_by, s.data_type.raw_min, s.data_type.raw_max) for s in SENSED}
+Key = tuple[int, int]
+#: name -> (object key, factor, keys it is multiplied by, keys it is divided by, low, high)
+SamplePlan = Mapping[str, tuple[Key, float, tuple[Key, ...], tuple[Key, ...], int, int]]
+_PLAN: SamplePlan = {s.name: (s.key, s.resolution, (s.rated_by,) if s.rated_by else (), (),
+                              s.data_type.raw_min, s.data_type.raw_max) for s in SENSED}
+
+
+def sample_plan(binding: DriveBinding | None) -> SamplePlan:
+    """Where the drive of ``binding`` stores each sensed signal, and its scale (None: the table's)."""
+    if binding is None:
+        return _PLAN
+    out = {}
+    for s in binding.measured:
+        if s.origin is not Origin.SENSOR:
+            continue
+        sc = binding.scales[s.name]
+        out[s.name] = (s.key, sc.factor, sc.times, sc.per, s.data_type.raw_min, s.data_type.raw_max)
+    return _PLAN if out == _PLAN else out  # the table's drive keeps its derived 0x6064/0x60E4
 _I32_MIN, _I32_MAX = -(1 << 31), (1 << 31) - 1
 _POS_ACT, _ADD_POS, _VEL_ACT = (OD_POSITION_ACTUAL, 0), (OD_ADDITIONAL_POSITION, 1), (OD_VELOCITY_ACTUAL, 0)
 
@@ -46,7 +70,7 @@ def _counts(x_rad: float) -> int:
 
 
 def store_sample(store: ObjectStore, sample: JointSample, counters: NodeCounters, *,
-                 period_s: float, previous_link_counts: int | None) -> int | None:
+                 period_s: float, previous_link_counts: int | None, plan: SamplePlan = _PLAN) -> int | None:
     """Write ``sample`` into ``store`` and return 0x6064 in counts (pass it back next period).
 
     Each value is rounded to its object's resolution and saturated to its range (each saturation
@@ -54,15 +78,21 @@ def store_sample(store: ObjectStore, sample: JointSample, counters: NodeCounters
     and a name that is not a sensor signal of the table ``ProtocolError`` (the values before it
     are already stored). 0x606C is written only when ``previous_link_counts`` (0x6064 one period
     of ``period_s`` seconds ago) is known. Returns None when the sample has no link position.
+    ``plan``: where this drive keeps each signal (:func:`sample_plan`); a sensed signal its
+    drive does not have (a joint torque on a drive without the sensor) is not stored.
     """
     values = store.values
     for name, value in sample.items():
         try:
-            key, resolution, rated, lo, hi = _PLAN[name]
+            key, resolution, times, per, lo, hi = plan[name]
         except KeyError:
+            if plan is not _PLAN and name in _PLAN:
+                continue  # the plant senses it, this drive has no such sensor
             raise ProtocolError(f"sample has {name!r}, not a sensor signal of the table: {sorted(_PLAN)}") from None
-        if rated is not None:
-            resolution *= int(values[rated])
+        for k in times:
+            resolution *= int(values[k])
+        for k in per:
+            resolution /= int(values[k])
         try:  # scaling.to_raw: round to nearest, saturate with a count, NaN/inf raise
             r = round(value / resolution)
         except (ValueError, OverflowError):
@@ -77,16 +107,19 @@ def store_sample(store: ObjectStore, sample: JointSample, counters: NodeCounters
     q = sample.get("link_position_rad")
     if q is None:
         return None
-    link = _counts(q)
-    values[_POS_ACT] = link
-    theta = sample.get("motor_position_rad")
-    if theta is not None:
-        values[_ADD_POS] = _counts(theta)
+    if plan is _PLAN:
+        link = _counts(q)
+        values[_POS_ACT] = link
+        theta = sample.get("motor_position_rad")
+        if theta is not None:
+            values[_ADD_POS] = _counts(theta)
+    else:  # the profile's own objects hold the positions (see sample_plan); 0x606C follows 0x6064
+        link = int(values[_POS_ACT])
     if previous_link_counts is not None and period_s > 0:
         v = round((link - previous_link_counts) / period_s)
         values[_VEL_ACT] = max(_I32_MIN, min(_I32_MAX, v))
     return link
 
 
-__all__ = ["JointSample", "SENSED", "joint_samples", "store_sample"]
+__all__ = ["JointSample", "SENSED", "SamplePlan", "joint_samples", "sample_plan", "store_sample"]
 

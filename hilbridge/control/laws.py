@@ -20,6 +20,13 @@ K_p, eps K_d, Lambda, K_a the gains. Reference velocity and error (23, 24):
   numbers become it: ``per_sample`` K_a / T (the update per sample without the time step: at
   1 kHz 1000x the SI reading), ``continuous_si`` K_a itself (docs/science.md).
 
+Without a joint torque sensor (a drive profile without ``joint_torque_nm``, e.g. ``generic_cia402``)
+tau is estimated from the motor side, tau_hat = K (theta - q) with the model's joint stiffness K,
+and tau_dot by the backward difference of tau_hat through the velocity filter
+(``ControllerParams.torque_sensor``, :func:`estimate_torque`). The law (21) then loses its torque
+feedback: K_p (tau - tau_d) feeds back the encoders' deflection times an assumed K (its error and
+the link encoder's resolution times K), not a measured torque, and q_fine = theta - tau_hat/K is q.
+
 The velocity v is estimated from the motor encoder and the torque sensor, q_fine = theta - tau/K,
 differentiated and low-passed: the motor encoder is 160x finer than the link encoder (DLR
 practice), and the link encoder gives the absolute position q used in s.
@@ -82,6 +89,9 @@ class ControllerParams:
     p_known: np.ndarray
     baseline_ks: str = "rigid"
     """K_s of the baseline: ``rigid`` (M_known + J) Lambda, ``paper`` (M_known + (I + K_p)^-1 J) Lambda."""
+    torque_sensor: np.ndarray | None = None
+    """Per joint, whether its drive measures the joint torque; None: all do. Where not, tau and
+    tau_dot are estimated from the motor side (:func:`estimate_torque`)."""
     derived: _Derived = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -129,6 +139,8 @@ class ControllerState:
     q_fine_prev: np.ndarray | None
     v_est: np.ndarray
     cycle: int = 0
+    torque_est: tuple[np.ndarray, np.ndarray] | None = None
+    """(tau_hat, tau_dot_hat) of the previous cycle (joints without a torque sensor), N m and N m/s."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -178,6 +190,7 @@ def make_params(cfg: HilConfig, robot: RobotModel, law: Law, *, dynamics: Dynami
         velocity_alpha=alpha,
         p_known=dyn.parameters(),
         baseline_ks=c.baseline_ks,
+        torque_sensor=None if all(sensors := cfg.torque_sensors()) else np.array(sensors, dtype=bool),
     )
 
 
@@ -213,6 +226,35 @@ def _f64(x: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(x, dtype=np.float64)
 
 
+def torque_sensor_note(torque_sensors: tuple[bool, ...], node_ids: tuple[int, ...]) -> str | None:
+    """One line for the run's output when a joint has no torque sensor (None when all have one)."""
+    without = [n for n, has in zip(node_ids, torque_sensors) if not has]
+    if not without:
+        return None
+    return (f"nodes {without} have no joint torque sensor (their drive profile maps none): the controller "
+            f"estimates tau = K (theta - q) from the motor side, so the paper's law (21) loses its torque "
+            f"feedback there (K_p (tau - tau_d) feeds back the encoders' deflection times the model's K)")
+
+
+def estimate_torque(params: ControllerParams, state: ControllerState, meas: DriveMeasurements
+                    ) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray]]:
+    """tau and tau_dot per joint: measured where ``params.torque_sensor``, else from the motor side,
+    tau_hat = K (theta - q) (N m), tau_dot_hat its backward difference over the period through the
+    velocity filter (N m/s; 0 at the first cycle). Returns (tau, tau_dot, the estimator's state)."""
+    sensor = params.torque_sensor
+    assert sensor is not None
+    K = params.stiffness_nm_per_rad
+    tau_hat = K * (np.asarray(meas.motor_position_rad, dtype=float) - np.asarray(meas.link_position_rad, dtype=float))
+    if state.torque_est is None:
+        rate = np.zeros_like(tau_hat)
+    else:
+        prev, prev_rate = state.torque_est
+        rate = prev_rate + params.velocity_alpha * ((tau_hat - prev) / params.period_s - prev_rate)
+    tau = np.where(sensor, np.asarray(meas.joint_torque_nm, dtype=float), tau_hat)
+    tau_dot = np.where(sensor, np.asarray(meas.joint_torque_rate_nm_per_s, dtype=float), rate)
+    return tau, tau_dot, (tau_hat, rate)
+
+
 def step(params: ControllerParams, state: ControllerState, meas: DriveMeasurements,
          desired: Desired) -> tuple[DriveCommands, ControllerState, StepInfo]:
     """One control cycle of ``params.law``: (16) baseline, (21, 25) nonadaptive, (26-28) adaptive.
@@ -222,8 +264,13 @@ def step(params: ControllerParams, state: ControllerState, meas: DriveMeasuremen
     """
     k = state.cycle
     c = params.derived
-    inputs = (_f64(meas.link_position_rad), _f64(meas.motor_position_rad), _f64(meas.joint_torque_nm),
-              _f64(meas.joint_torque_rate_nm_per_s), _f64(desired.q), _f64(desired.v), _f64(desired.a))
+    torque_est = None
+    if params.torque_sensor is None:
+        tau_in, tau_dot_in = meas.joint_torque_nm, meas.joint_torque_rate_nm_per_s
+    else:  # joints without a torque sensor: tau from the motor side (the module docstring)
+        tau_in, tau_dot_in, torque_est = estimate_torque(params, state, meas)
+    inputs = (_f64(meas.link_position_rad), _f64(meas.motor_position_rad), _f64(tau_in),
+              _f64(tau_dot_in), _f64(desired.q), _f64(desired.v), _f64(desired.a))
     q, _, tau, tau_dot, _, _, _ = inputs
     first = state.q_fine_prev is None
     v_prev = _f64(state.v_est)
@@ -253,7 +300,8 @@ def step(params: ControllerParams, state: ControllerState, meas: DriveMeasuremen
         _raise_non_finite((("motor_torque_nm", out[kernels.TAU_M]),), k)
 
     v_est = state.v_est if first else refs[kernels.V_EST]
-    new_state = ControllerState(p_hat=p_hat, q_fine_prev=refs[kernels.Q_FINE], v_est=v_est, cycle=k + 1)
+    new_state = ControllerState(p_hat=p_hat, q_fine_prev=refs[kernels.Q_FINE], v_est=v_est, cycle=k + 1,
+                                torque_est=torque_est)
     info = StepInfo(s=refs[kernels.S], q_error=refs[kernels.Q_ERROR], v_est=v_est, tau_d=out[kernels.TAU_D],
                     torque_clamped=torque_clamped, desired_clamped=desired_clamped, adapting=adapting)
     return DriveCommands(motor_torque_nm=out[kernels.TAU_CMD]), new_state, info

@@ -15,6 +15,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 from hilbridge.errors import BringUpError, BusError, HilbridgeError, NodeFaultError, SdoAbortError, without_node
+from hilbridge.protocol import signal_table
 from hilbridge.protocol.cia402 import Command, state_from_statusword
 from hilbridge.protocol.constants import (
     MASTER_NODE_ID,
@@ -39,7 +40,8 @@ from hilbridge.protocol.constants import (
     OperationMode,
     SdoAbort,
 )
-from hilbridge.protocol.pdo import NodePdos, PdoConfig
+from hilbridge.protocol.pdo import MapEntry, NodePdos, PdoConfig, PdoMapping
+from hilbridge.protocol.profile import DriveBinding
 
 from .nmt import NmtMaster
 from .plausibility import write_encoder_limits
@@ -79,6 +81,9 @@ class BringUpConfig:
     enable_timeout_s: float = 0.5
     torque_limits_nm: tuple[float, ...] = ()
     """Per-node torque limits (N m), in ``node_ids`` order; empty: ``torque_limit_nm`` for every node."""
+    identities: Mapping[int, tuple[int, int]] = field(default_factory=dict)
+    """Per node, (vendor id, product code) where it differs from ``vendor_id``/``product_code``
+    (a drive of another type: the identity in its EDS)."""
     link_speed_limit_rad_per_s: int = 0
     """The drives' link-encoder speed limit 0x2040 (rad/s; 0: off; :mod:`.plausibility`)."""
     deflection_limit_rad: float = 0.0
@@ -93,6 +98,10 @@ class BringUpConfig:
         if self.consumer_time_s <= self.master_heartbeat_s:
             raise BringUpError(
                 f"consumer time {self.consumer_time_s} s must exceed the master heartbeat {self.master_heartbeat_s} s")
+
+    def identity_for(self, node_id: int) -> tuple[int, int]:
+        """The (vendor id, product code) expected of this node."""
+        return self.identities.get(node_id, (self.vendor_id, self.product_code))
 
     def torque_limit_for(self, node_id: int) -> float:
         """The torque limit (N m) to write to this node's 0x6072."""
@@ -112,6 +121,11 @@ class BringUpReport:
     started: set[int] = field(default_factory=set)
     enabled: set[int] = field(default_factory=set)
     fault_resets: set[int] = field(default_factory=set)
+    pdos: dict[int, NodePdos] = field(default_factory=dict)
+    """Per node, the PDOs in force after configuration where they differ from the ones asked for
+    (a drive whose mapping is fixed or refused the change: its own mapping, used as it is)."""
+    kept_mappings: dict[int, list[str]] = field(default_factory=dict)
+    """Per node, which PDOs kept the drive's mapping and why (one line each)."""
 
 
 # --- discovery and identity -----------------------------------------------------------------
@@ -160,6 +174,8 @@ def configure_pdo(sdo: SdoClient, comm_index: int, map_index: int, config: PdoCo
 
 def disable_pdo(sdo: SdoClient, comm_index: int) -> None:
     """Set bit 31 of a PDO's COB-ID entry; a PDO the device does not have is fine."""
+    if comm_index not in sdo.dictionary.indices:
+        return  # not in its EDS: nothing to disable (and nothing to ask)
     try:
         cob = sdo.read(comm_index, 1)
         if not cob & PDO_COB_DISABLED:
@@ -169,13 +185,117 @@ def disable_pdo(sdo: SdoClient, comm_index: int) -> None:
             raise BringUpError(f"node {sdo.node_id}: cannot disable PDO 0x{comm_index:04X}: {exc}") from exc
 
 
-def configure_pdos(sdo: SdoClient, pdos: NodePdos) -> None:
-    """Configure the node's TPDOs and RPDOs in order (0x1800.., 0x1400..) and disable the others."""
+#: Aborts by which a drive says that a PDO's mapping cannot be changed (fixed, or not this way):
+#: read-only sub-index 0 or entry, object not mappable, PDO length exceeded (CiA 301).
+REFUSED_MAPPING = (SdoAbort.READ_ONLY, SdoAbort.NOT_MAPPABLE, SdoAbort.PDO_LENGTH)
+
+
+def read_mapping(sdo: SdoClient, map_index: int) -> PdoMapping:
+    """The mapping a PDO has now (sub 0 count, entries 1..count), signedness from the node's EDS."""
+    count = sdo.read(map_index, 0)
+    entries = []
+    for k in range(1, count + 1):
+        e = MapEntry.from_raw(sdo.read(map_index, k))
+        if not e.is_dummy:
+            o = sdo.dictionary.get(e.index, e.sub)
+            e = MapEntry(e.index, e.sub, e.bit_length, bool(o is not None and o.signed))
+        entries.append(e)
+    return PdoMapping(tuple(entries))
+
+
+def _offered(sdo: SdoClient, base_comm: int) -> int:
+    """How many PDOs of this direction the node's EDS has (0x1800.. or 0x1400.. present)."""
+    return sum(1 for k in range(PDOS_PER_DIRECTION) if base_comm + k in sdo.dictionary.indices)
+
+
+def _entries_text(m: PdoMapping) -> str:
+    return "[" + ", ".join(f"0x{e.index:04X}:{e.sub:02X}" for e in m.entries) + "]"
+
+
+def _drive(sdo: SdoClient, binding: DriveBinding | None) -> str:
+    return f"node {sdo.node_id}" + (f" ({binding.profile.name}, EDS {binding.eds.name})" if binding is not None else "")
+
+
+def _keep_existing(sdo: SdoClient, comm_index: int, map_index: int, cfg: PdoConfig, existing: PdoMapping) -> PdoConfig:
+    """The drive's own mapping, with the asked COB-ID and transmission type (enabled)."""
+    kept = PdoConfig(cfg.cob_id, existing, cfg.transmission_type, cfg.enabled)
+
+    def go() -> None:
+        sdo.write(comm_index, 1, kept.cob_entry | PDO_COB_DISABLED)
+        sdo.write(comm_index, 2, kept.transmission_type)
+        if kept.enabled:
+            sdo.write(comm_index, 1, kept.cob_entry)
+    _step(sdo, f"PDO 0x{comm_index:04X}", go)
+    return kept
+
+
+def configure_pdos(sdo: SdoClient, pdos: NodePdos, binding: DriveBinding | None = None,
+                   report: BringUpReport | None = None) -> NodePdos:
+    """Configure the node's TPDOs and RPDOs in order (0x1800.., 0x1400..), disable the others, and
+    return the PDOs in force.
+
+    Each PDO's mapping is read first: one the drive already has is left as it is (only its
+    COB-ID and transmission type are written). Where writing the mapping is refused (aborts
+    0x06010002, 0x06040041, 0x06040042: fixed, or not this way) the drive's own mapping is kept
+    and used if, all PDOs together, the node still carries every signal its profile needs (the
+    master decodes whatever the drive maps, in the drive's order); otherwise ``BringUpError``
+    names the drive, the PDO, what it maps and what would fit. Asking for more PDOs than the
+    drive's EDS has is a ``BringUpError`` too.
+    """
+    used: dict[int, list[PdoConfig]] = {OD_TPDO_COMM: [], OD_RPDO_COMM: []}
     for base_comm, base_map, configs in ((OD_TPDO_COMM, OD_TPDO_MAP, pdos.tpdos), (OD_RPDO_COMM, OD_RPDO_MAP, pdos.rpdos)):
+        kind = "TPDO" if base_comm == OD_TPDO_COMM else "RPDO"
+        offered = _offered(sdo, base_comm)
+        if len(configs) > offered:
+            bits = sum(c.mapping.bit_length for c in configs)
+            raise BringUpError(
+                f"{_drive(sdo, binding)}: the layout asks for {len(configs)} {kind}s ({bits} bits of signals), "
+                f"the drive has {offered} (0x{base_comm:04X}..0x{base_comm + offered - 1:04X} in its EDS): map fewer "
+                f"signals per joint (bus.pdo.nodes) or fewer PDOs; 'hilbridge busload --config FILE' gives the budget")
         for k, cfg in enumerate(configs):
-            configure_pdo(sdo, base_comm + k, base_map + k, cfg)
+            comm, mapi = base_comm + k, base_map + k
+            existing = _step(sdo, f"reading {kind}{k + 1} mapping 0x{mapi:04X}", lambda: read_mapping(sdo, mapi))
+            if existing == cfg.mapping:
+                used[base_comm].append(_keep_existing(sdo, comm, mapi, cfg, existing))
+                continue
+            try:
+                configure_pdo(sdo, comm, mapi, cfg)
+                used[base_comm].append(cfg)
+            except BringUpError as err:
+                cause = err.__cause__
+                if not (isinstance(cause, SdoAbortError) and cause.code in REFUSED_MAPPING):
+                    raise
+                kept = _keep_existing(sdo, comm, mapi, cfg, existing)
+                used[base_comm].append(kept)
+                if report is not None:
+                    report.kept_mappings.setdefault(sdo.node_id, []).append(
+                        f"{kind}{k + 1} 0x{mapi:04X}: the drive refused {_entries_text(cfg.mapping)} "
+                        f"(abort 0x{cause.code:08X}); its own {_entries_text(existing)} is used")
         for k in range(len(configs), PDOS_PER_DIRECTION):
             disable_pdo(sdo, base_comm + k)
+    out = NodePdos(pdos.node_id, tuple(used[OD_TPDO_COMM]), tuple(used[OD_RPDO_COMM]))
+    if out != pdos:
+        _check_carried(sdo, pdos, out, binding)
+    return out
+
+
+def _check_carried(sdo: SdoClient, asked: NodePdos, used: NodePdos, binding: DriveBinding | None) -> None:
+    """``BringUpError`` unless the PDOs in force carry every signal the node's profile needs."""
+    by_key = binding.by_key if binding is not None else {s.key: s for s in signal_table.SIGNALS}
+    needed = binding.needed if binding is not None else tuple(s.name for s in signal_table.SIGNALS if s.needed)
+    carried = {by_key[e.key].name for p in used.tpdos + used.rpdos for e in p.mapping.objects if e.key in by_key}
+    missing = [x for x in needed if x not in carried]
+    if not missing:
+        return
+    sig = binding.by_name if binding is not None else signal_table.BY_NAME
+    would = ", ".join(f"{x} ({sig[x].index:#06x}:{sig[x].sub:02X}, {sig[x].bits} bits)" for x in missing)
+    fixed = "; ".join(f"{kind}{k + 1} maps {_entries_text(p.mapping)}"
+                      for kind, ps in (("TPDO", used.tpdos), ("RPDO", used.rpdos)) for k, p in enumerate(ps)
+                      if k >= len(asked.tpdos if kind == "TPDO" else asked.rpdos)
+                      or p.mapping != (asked.tpdos if kind == "TPDO" else asked.rpdos)[k].mapping)
+    raise BringUpError(f"{_drive(sdo, binding)}: its PDO mappings are fixed ({fixed}) and do not carry {missing}; "
+                       f"a PDO that would fit maps {would}: map them in a PDO the drive lets change "
+                       f"(bus.pdo.nodes), or use a profile whose PDOs are the drive's own")
 
 
 def torque_limit_permille(limit_nm: float, rated_mnm: int) -> int | None:
@@ -249,12 +369,17 @@ def bring_up(
     report: BringUpReport,
     *,
     start_master_heartbeat: bool = True,
+    bindings: Mapping[int, DriveBinding] | None = None,
 ) -> BringUpReport:
-    """Discovery, identity, PDOs, parameters, master heartbeat, NMT start, enable; fills ``report``."""
+    """Discovery, identity, PDOs, parameters, master heartbeat, NMT start, enable; fills ``report``
+    (``report.pdos``: the nodes whose PDOs in force differ from ``layout_nodes``)."""
     discover(nmt, sdos, config.bootup_timeout_s, report)
     for n, sdo in sdos.items():
-        check_identity(sdo, config.vendor_id, config.product_code)
-        configure_pdos(sdo, layout_nodes[n])
+        vendor, product = config.identity_for(n)
+        check_identity(sdo, vendor, product)
+        in_force = configure_pdos(sdo, layout_nodes[n], (bindings or {}).get(n), report)
+        if in_force != layout_nodes[n]:
+            report.pdos[n] = in_force
         configure_drive(sdo, config)
         report.configured.add(n)
     if start_master_heartbeat:

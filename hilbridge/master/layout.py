@@ -4,9 +4,12 @@ Pure functions only (no I/O): the live cycle and the replay both decode through 
 which is what makes a replayed run equal to the live one.
 
 The layout per node comes from :func:`hilbridge.protocol.pdo.layout` (the config's ``bus.pdo``,
-default the signal table's default PDOs). Each mapped object is found in the signal table by
-(index, sub), so a remapped layout decodes without code changes; a TPDO object that is not in the
-table is an error here (the master would not know its unit). Every frame is (de)coded by the one
+default the drive profile's PDOs). Each mapped object is found by (index, sub) among the signals
+of the node's drive profile (:class:`hilbridge.protocol.profile.DriveBinding`; without one, the
+signal table), so a remapped layout, or the fixed mapping a drive insists on, decodes without
+code changes; a TPDO object that carries no signal of the profile is an error here (the master
+would not know its unit). Scales come from the profile, with the drive's own values of its
+scaling objects (0x6076, 0x608F, 0x6091, ...) once read at bring-up (the EDS defaults before). Every frame is (de)coded by the one
 compiled PDO codec (:func:`hilbridge.protocol.pdo.compile_si_codec`). RPDOs that share a COB-ID
 (pairs of joints with dummy mapping) are one merged mapping (:func:`hilbridge.protocol.pdo.merge`).
 """
@@ -24,14 +27,18 @@ from hilbridge.errors import ProtocolError
 from hilbridge.protocol import pdo, signal_table
 from hilbridge.protocol.od import load_dictionary
 from hilbridge.protocol.pdo import NodePdos
+from hilbridge.protocol.profile import DriveBinding
 from hilbridge.protocol.signal_table import COMMANDED, MEASURED, CyclicSignal
 from hilbridge.signals import DriveMeasurements
 
 #: statusword value used for a joint whose TPDO carrying it did not arrive
 STATUSWORD_MISSING = -1
 
-_MEASURED_ROW = {s.key: k for k, s in enumerate(MEASURED)}
-_COMMANDED_ROW = {s.key: k for k, s in enumerate(COMMANDED)}
+_MEASURED_ROW = {s.name: k for k, s in enumerate(MEASURED)}
+_COMMANDED_ROW = {s.name: k for k, s in enumerate(COMMANDED)}
+#: rows always decoded (NaN where no joint carries them): the containers' required fields; a
+#: drive without a torque sensor leaves its joint's torque to the controller's estimate
+_ALWAYS_ROWS = frozenset(k for k, s in enumerate(MEASURED) if s.needed and not s.integer)
 #: value of an integer field (statusword) that did not arrive, of a physical one: NaN
 _MISSING = tuple(STATUSWORD_MISSING if s.integer else math.nan for s in MEASURED)
 
@@ -77,6 +84,8 @@ class CycleLayout:
     rpdos: tuple[RpdoPlan, ...]
     measured: tuple[str, ...]
     resolutions: tuple[Mapping[str, float | None], ...]
+    bindings: Mapping[int, DriveBinding] | None = None
+    """Per node, its drive profile on its EDS (None: every node is the signal table's drive)."""
     float_rows: tuple[int, ...] = ()  # rows of MEASURED carried, physical (one float array each)
     int_rows: tuple[int, ...] = ()  # rows of MEASURED carried, integer words
     decode_slots: Callable[[Sequence[bytes | bytearray | None]], "DecodedCycle"] | None = None
@@ -94,23 +103,33 @@ class CycleLayout:
         """Per node, the rated objects (e.g. 0x6075) its mapped signals are scaled by."""
         out: dict[int, tuple[tuple[int, int], ...]] = {}
         for n, cfg in self.nodes.items():
+            if self.bindings is not None and n in self.bindings:
+                out[n] = self.bindings[n].scale_objects()
+                continue
             keys = {signal_table.BY_KEY[e.key].rated_by for p in cfg.tpdos + cfg.rpdos for e in p.mapping.objects
                     if e.key in signal_table.BY_KEY}
             out[n] = tuple(sorted(k for k in keys if k is not None))
         return out
 
 
-def _signal(key: tuple[int, int], cob: int) -> CyclicSignal:
-    s = signal_table.BY_KEY.get(key)
+def _signal(key: tuple[int, int], cob: int, binding: DriveBinding | None = None) -> CyclicSignal:
+    s = (binding.by_key if binding is not None else signal_table.BY_KEY).get(key)
     if s is None:
-        raise ProtocolError(f"PDO 0x{cob:03X} maps 0x{key[0]:04X}:{key[1]:02X}, which is not a signal of the "
-                            f"signal table (hilbridge.protocol.signal_table): the master cannot scale it")
+        where = (f"a signal of drive profile {binding.profile.name} of node {binding.node_id}" if binding is not None
+                 else "a signal of the signal table (hilbridge.protocol.signal_table)")
+        raise ProtocolError(f"PDO 0x{cob:03X} maps 0x{key[0]:04X}:{key[1]:02X}, which is not {where}: "
+                            f"the master cannot scale it")
     return s
 
 
-def _resolution(s: CyclicSignal, node: int, rated: Mapping[tuple[int, tuple[int, int]], float] | None) -> float | None:
+def _resolution(s: CyclicSignal, node: int, rated: Mapping[tuple[int, tuple[int, int]], float] | None,
+                binding: DriveBinding | None = None) -> float | None:
     if s.integer:
         return None
+    if binding is not None:
+        values = binding.eds_values()
+        values.update({key: v for (n, key), v in (rated or {}).items() if n == node})
+        return binding.resolution(s.name, values)
     if s.rated_by is None:
         return s.resolution
     value = rated.get((node, s.rated_by)) if rated is not None else None
@@ -121,14 +140,18 @@ def _resolution(s: CyclicSignal, node: int, rated: Mapping[tuple[int, tuple[int,
 
 
 def make_layout(node_ids: Sequence[int], nodes: Mapping[int, NodePdos] | None = None, *,
-                rated: Mapping[tuple[int, tuple[int, int]], float] | None = None) -> CycleLayout:
-    """The cycle layout of ``node_ids`` (default: the default PDO layout).
+                rated: Mapping[tuple[int, tuple[int, int]], float] | None = None,
+                bindings: Mapping[int, DriveBinding] | None = None) -> CycleLayout:
+    """The cycle layout of ``node_ids`` (default: the PDO layout of the bindings' profiles).
 
-    ``rated`` gives, per (node, rated object), the value read from the drive (e.g. 0x6075 motor
-    rated current in mA) for signals scaled per mille of it; missing ones come from the EDS.
+    ``rated`` gives, per (node, scaling object), the value read from the drive (e.g. 0x6075 motor
+    rated current in mA, 0x608F encoder resolution) for the signals its profile scales by it;
+    missing ones come from the EDS. ``bindings``: per node, its drive profile on its EDS (None:
+    every node is the signal table's drive, the hilbridge joint).
     """
     ids = tuple(node_ids)
-    nodes = dict(nodes) if nodes is not None else pdo.default_layout(ids)
+    nodes = dict(nodes) if nodes is not None else pdo.layout(ids, bindings=bindings)
+    bind = dict(bindings or {})
     tpdo: dict[int, tuple[int, pdo.PdoMapping]] = {}
     rpdo: dict[int, list[tuple[int, pdo.PdoMapping]]] = {}
     res: list[dict[str, float | None]] = [{} for _ in ids]
@@ -145,37 +168,45 @@ def make_layout(node_ids: Sequence[int], nodes: Mapping[int, NodePdos] | None = 
                 rpdo.setdefault(r.cob_id, []).append((j, r.mapping))
     tplans = []
     carried: set[str] = set()
+    carried_by: list[set[str]] = [set() for _ in ids]
     for cob, (j, m) in tpdo.items():
-        sigs = [_signal(e.key, cob) for e in m.objects]
+        b = bind.get(ids[j])
+        sigs = [_signal(e.key, cob, b) for e in m.objects]
         wrong = [s.name for s in sigs if s.direction is not signal_table.Direction.DRIVE_TO_MASTER]
         if wrong:
             raise ProtocolError(f"TPDO 0x{cob:03X} maps {wrong}, which go master -> drive")
         for s in sigs:
-            res[j][s.name] = _resolution(s, ids[j], rated)
+            res[j][s.name] = _resolution(s, ids[j], rated, b)
         codec = pdo.compile_si_codec(m, tuple(s.name for s in sigs), tuple(res[j][s.name] for s in sigs))
-        tplans.append(TpdoPlan(cob, j, codec, tuple(_MEASURED_ROW[s.key] for s in sigs)))
+        tplans.append(TpdoPlan(cob, j, codec, tuple(_MEASURED_ROW[s.name] for s in sigs)))
         carried |= {s.name for s in sigs}
-    missing = [s.name for s in MEASURED if s.needed and s.name not in carried]
-    if missing:
-        raise ProtocolError(f"TPDOs do not carry {missing}")
+        carried_by[j] |= {s.name for s in sigs}
+    for j, n in enumerate(ids):
+        b = bind.get(n)
+        needed = [s.name for s in MEASURED if s.needed and (b is None or s.name in b.by_name)]
+        missing = [x for x in needed if x not in carried_by[j]]
+        if missing:
+            drive = f"node {n}" + (f" ({b.profile.name})" if b is not None else "")
+            raise ProtocolError(f"{drive}: the TPDOs do not carry {missing}")
     rplans = []
     for cob, parts in rpdo.items():
         merged, where = pdo.merge([m for _, m in parts])
         fields, names, resolutions = [], [], []
         for p, pos in where:
             j, m = parts[p]
-            s = _signal(m.objects[pos].key, cob)
+            b = bind.get(ids[j])
+            s = _signal(m.objects[pos].key, cob, b)
             if s.direction is not signal_table.Direction.MASTER_TO_DRIVE:
                 raise ProtocolError(f"RPDO 0x{cob:03X} maps {s.name}, which goes drive -> master")
-            fields.append((j, _COMMANDED_ROW[s.key]))
+            fields.append((j, _COMMANDED_ROW[s.name]))
             names.append(s.name)
-            resolutions.append(_resolution(s, ids[j], rated))
+            resolutions.append(_resolution(s, ids[j], rated, b))
         codec = pdo.compile_si_codec(merged, tuple(names), tuple(resolutions))
         rplans.append(RpdoPlan(cob, codec, tuple(fields)))
     measured = tuple(s.name for s in MEASURED if s.name in carried)
-    rows = [k for k, s in enumerate(MEASURED) if s.name in carried]
+    rows = [k for k, s in enumerate(MEASURED) if s.name in carried or k in _ALWAYS_ROWS]
     out = CycleLayout(ids, nodes, tpdo, {c: tuple(v) for c, v in rpdo.items()}, tuple(tplans), tuple(rplans),
-                      measured, tuple(res), tuple(k for k in rows if not MEASURED[k].integer),
+                      measured, tuple(res), bind or None, tuple(k for k in rows if not MEASURED[k].integer),
                       tuple(k for k in rows if MEASURED[k].integer))
     decode, encode = compile_cycle_codec(out)
     return dataclasses.replace(out, decode_slots=decode, encode_values=encode)
@@ -293,7 +324,7 @@ def compile_cycle_codec(layout: CycleLayout) -> tuple[Callable, Callable]:
         lines.append(f"    it = array(({''.join(v + ', ' for v in ivar)}), dtype=int64).reshape({len(irow)}, {n})")
         kwargs += [f"{MEASURED[k].name}=it[{i}]" for k, i in irow.items()]
     oks = "".join(f"ok{j}, " for j in range(n))
-    sw = _MEASURED_ROW.get(signal_table.BY_NAME["statusword"].key)
+    sw = _MEASURED_ROW.get("statusword")
     words = "".join(f"i{irow[sw] * n + j}, " for j in range(n)) if sw in irow else f"{(STATUSWORD_MISSING,) * n!r}"
     # a complete cycle shares one read-only all-fresh array (most cycles: no allocation for it)
     all_fresh = np.ones(n, dtype=bool)
@@ -306,7 +337,7 @@ def compile_cycle_codec(layout: CycleLayout) -> tuple[Callable, Callable]:
               "",
               "def encode(tau, cw):",
               "    sat = 0"]
-    rows = {_COMMANDED_ROW[s.key]: _COMMAND_ARGS[s.name] for s in COMMANDED}
+    rows = {_COMMANDED_ROW[s.name]: _COMMAND_ARGS[s.name] for s in COMMANDED}
     for p, plan in enumerate(layout.rpdos):
         ns[f"enc{p}"] = plan.codec.encode
         values = "".join(f"{rows[row]}[{j}], " for j, row in plan.fields)

@@ -20,6 +20,7 @@ from hilbridge.protocol import codec
 from hilbridge.protocol.cia402 import Command
 from hilbridge.protocol.constants import OD_CONSUMER_HEARTBEAT, OD_CONTROLWORD, NmtCommand
 from hilbridge.protocol.pdo import NodePdos
+from hilbridge.protocol.profile import DriveBinding
 from hilbridge.rt import DEFAULT_SPIN_S
 from hilbridge.signals import DriveCommands, DriveMeasurements
 
@@ -69,6 +70,8 @@ class MasterConfig:
     poll_cycle: bool = True
     pdo_layout: Mapping[int, NodePdos] | None = None
     """The PDO layout to configure, per node (``HilConfig.pdo_layout()``); None: the default layout."""
+    drive_bindings: Mapping[int, DriveBinding] | None = None
+    """Per node, its drive profile on its EDS (``HilConfig.drive_bindings()``); None: the hilbridge joint."""
     torque_plausibility: TorquePlausibility | None = None
     """The joint-torque sensor check of every cycle (:mod:`.plausibility`); None: off."""
 
@@ -97,12 +100,14 @@ class Master:
     def __init__(self, bus: can.BusABC, config: MasterConfig, *, log_path: str | os.PathLike[str] | None = None):
         self.config = config
         self.node_ids = tuple(config.bringup.node_ids)
-        self.layout: CycleLayout = make_layout(self.node_ids, config.pdo_layout)
+        self.layout: CycleLayout = make_layout(self.node_ids, config.pdo_layout, bindings=config.drive_bindings)
         recorder = FrameRecorder(log_path) if log_path is not None else None
         self.network = Network(bus, recorder=recorder)
         self.nmt = NmtMaster(self.network, self.node_ids)
         self.emcy = EmcyConsumer(self.network, self.node_ids)
-        self.sdos = {n: SdoClient(self.network, n, timeout_s=config.sdo_timeout_s) for n in self.node_ids}
+        bindings = config.drive_bindings or {}
+        self.sdos = {n: SdoClient(self.network, n, timeout_s=config.sdo_timeout_s,
+                                  dictionary=bindings[n].dictionary if n in bindings else None) for n in self.node_ids}
         self.cycle = CyclicExchange(
             self.network, self.layout, period_s=config.period_s, mode=config.mode, emcy=self.emcy,
             deadline_s=config.deadline_s, max_consecutive_misses=config.max_consecutive_misses,
@@ -130,7 +135,8 @@ class Master:
     def bring_up(self) -> BringUpReport:
         """Discover, check, configure, start and enable every drive (see :mod:`.bringup`)."""
         self.network.start()
-        report = bring_up(self.nmt, self.sdos, self.layout.nodes, self.config.bringup, self.report)
+        report = bring_up(self.nmt, self.sdos, self.layout.nodes, self.config.bringup, self.report,
+                          bindings=self.layout.bindings)
         self._scale_from_drives()
         return report
 
@@ -138,8 +144,10 @@ class Master:
         # signals scaled per mille of a rated value (0x6078 of 0x6075) use the drive's own value
         rated = {(n, key): float(self.sdos[n].read(*key))
                  for n, keys in self.layout.rated_objects().items() for key in keys}
-        if rated:
-            self.layout = make_layout(self.node_ids, self.layout.nodes, rated=rated)
+        # the PDOs bring-up found in force where a drive refused the asked ones (fixed mappings)
+        nodes = {**self.layout.nodes, **self.report.pdos}
+        if rated or nodes != dict(self.layout.nodes):
+            self.layout = make_layout(self.node_ids, nodes, rated=rated, bindings=self.layout.bindings)
             self.cycle.layout = self.layout
 
     # --- cycle (delegates) ----------------------------------------------------------------------

@@ -23,6 +23,7 @@ from typing import Any
 from hilbridge.errors import NonFiniteSignalError, ProtocolError
 from hilbridge.protocol import signal_table
 from hilbridge.protocol.constants import DUMMY_BITS, DUMMY_SIGNED, PDO_COB_NO_RTR, FunctionCode
+from hilbridge.protocol.profile import DriveBinding
 from hilbridge.protocol.signal_table import CyclicSignal, Direction
 
 MAX_PDO_BITS = 64
@@ -361,54 +362,103 @@ def tpdo_mapping(names: Sequence[str]) -> PdoMapping:
     return m
 
 
-def _named_tpdo(node: int, i: int, names: Sequence[str]) -> PdoMapping:
+def _named_tpdo(node: int, i: int, names: Sequence[str], binding: DriveBinding | None = None) -> PdoMapping:
     try:
-        return tpdo_mapping(names)
+        if binding is None:
+            return tpdo_mapping(names)
+        signals = [binding.get(x) for x in names]
+        wrong = [s.name for s in signals if s.direction is not Direction.DRIVE_TO_MASTER]
+        if wrong:
+            raise ProtocolError(f"{wrong} are master -> drive signals, a TPDO carries drive -> master ones")
+        if not signals:
+            raise ProtocolError("a TPDO must map at least one signal")
+        m = PdoMapping.of(signals)
+        validate(m)
+        return m
     except ProtocolError as err:
         raise ProtocolError(f"node {node}: TPDO{i + 1} {list(names)}: {err}") from err
 
 
+def _pair_dummy(e: MapEntry) -> MapEntry:
+    widths = {8: (0x0002, 0x0005), 16: (0x0003, 0x0006), 32: (0x0004, 0x0007)}
+    if e.bit_length not in widths:  # a 24-bit object: no dummy of its width (0x0010 is no dummy type)
+        raise ProtocolError(f"0x{e.index:04X}:{e.sub:02X} is {e.bit_length} bits, no dummy of that width to share an RPDO")
+    return dummy(widths[e.bit_length][0 if e.signed else 1])
+
+
+def rpdo_single(binding: DriveBinding | None) -> PdoMapping:
+    """The RPDO part of one node: the profile's RPDO signals (default: the table's)."""
+    if binding is None:
+        return RPDO_SINGLE
+    return PdoMapping(tuple(MapEntry.of(binding.get(x)) for x in binding.profile.rpdo))
+
+
+def _dummies_ok(binding: DriveBinding | None, mapping: PdoMapping) -> bool:
+    """Whether the node's EDS supports the dummy entries of ``mapping`` ([DummyUsage])."""
+    if binding is None:
+        return True
+    return all((e.index, 0) in binding.dictionary.objects for e in mapping.entries if e.is_dummy)
+
+
 def layout(node_ids: Sequence[int], tpdos: Mapping[int, Sequence[Sequence[str]]] | None = None, *,
-           shared_rpdo: bool = True) -> dict[int, NodePdos]:
+           shared_rpdo: bool = True, bindings: Mapping[int, DriveBinding] | None = None) -> dict[int, NodePdos]:
     """The PDO layout of ``node_ids`` (joint order), keyed by node id.
 
     Args:
         tpdos: per node, the signal names of each TPDO (at most 4, TPDO1 first); a node not in it
-            (or None) gets the table's default TPDOs. Every signal the controller needs must be
-            carried, each once.
+            (or None) gets its profile's TPDOs (no binding: the table's default TPDOs). Every
+            signal the controller needs from that drive must be carried, each once.
         shared_rpdo: pairs of joints in the order given, (ids[0], ids[1]), ..., share one 8-byte
             RPDO on COB-ID 0x200 + (first node of the pair) by dummy mapping (an odd last joint
-            gets a 4-byte RPDO of its own); False: one RPDO per joint on 0x200 + node id.
+            gets a 4-byte RPDO of its own); False: one RPDO per joint on 0x200 + node id. A pair
+            whose drives do not both support the dummy entries (EDS ``[DummyUsage]``), or whose
+            parts do not fit 64 bits, gets one RPDO per joint.
+        bindings: per node, its drive profile checked against its EDS
+            (:func:`hilbridge.protocol.profile.bind`): which objects carry the signals. A node
+            not in it is the hilbridge joint of the signal table.
     """
     ids = list(node_ids)
     if len(set(ids)) != len(ids):
         raise ProtocolError(f"duplicate node ids in {ids}")
     tpdos = tpdos or {}
+    bindings = bindings or {}
     unknown = sorted(set(tpdos) - set(ids))
     if unknown:
         raise ProtocolError(f"TPDOs given for nodes {unknown}, which are not among the joints' nodes {ids}")
-    needed = [s.name for s in signal_table.MEASURED if s.needed]
+    table_needed = [s.name for s in signal_table.MEASURED if s.needed]
+    singles = {n: rpdo_single(bindings.get(n)) for n in ids}
     out: dict[int, NodePdos] = {}
     for k, n in enumerate(ids):
-        names = tpdos.get(n, DEFAULT_TPDO_SIGNALS)
+        b = bindings.get(n)
+        names = tpdos.get(n, DEFAULT_TPDO_SIGNALS if b is None else b.profile.tpdos)
         if len(names) > len(_TPDO_COBS):
             raise ProtocolError(f"node {n}: {len(names)} TPDOs, a drive has at most {len(_TPDO_COBS)}")
-        tp = tuple(PdoConfig(_TPDO_COBS[i] + n, _named_tpdo(n, i, p)) for i, p in enumerate(names))
+        tp = tuple(PdoConfig(_TPDO_COBS[i] + n, _named_tpdo(n, i, p, b)) for i, p in enumerate(names))
         flat = [x for pdo in names for x in pdo]
         twice = sorted({x for x in flat if flat.count(x) > 1})
         if twice:
             raise ProtocolError(f"node {n}: {twice} mapped more than once")
+        needed = table_needed if b is None else [x for x in b.needed if signal_table.BY_NAME[x].direction is Direction.DRIVE_TO_MASTER]
         missing = [x for x in needed if x not in flat]
         if missing:
             raise ProtocolError(f"node {n}: the TPDOs do not carry {missing}, which the controller needs")
-        if not shared_rpdo:
-            rpdo = PdoConfig(FunctionCode.RPDO1 + n, RPDO_SINGLE)
-        elif k % 2 == 0 and k + 1 < len(ids):
-            rpdo = PdoConfig(FunctionCode.RPDO1 + n, RPDO_PAIR_FIRST)
-        elif k % 2 == 1:
-            rpdo = PdoConfig(FunctionCode.RPDO1 + ids[k - 1], RPDO_PAIR_SECOND)
-        else:
-            rpdo = PdoConfig(FunctionCode.RPDO1 + n, RPDO_SINGLE)
+        rpdo = PdoConfig(FunctionCode.RPDO1 + n, singles[n])
+        if shared_rpdo:
+            partner = ids[k + 1] if k % 2 == 0 and k + 1 < len(ids) else ids[k - 1] if k % 2 == 1 else None
+            if partner is not None:
+                first, second = (n, partner) if k % 2 == 0 else (partner, n)
+                a, c = singles[first], singles[second]
+                pair_first: PdoMapping | None
+                pair_second: PdoMapping | None
+                try:
+                    pair_first = PdoMapping(a.entries + tuple(_pair_dummy(e) for e in c.entries))
+                    pair_second = PdoMapping(tuple(_pair_dummy(e) for e in a.entries) + c.entries)
+                except ProtocolError:
+                    pair_first = pair_second = None
+                if (pair_first is not None and pair_second is not None and pair_first.bit_length <= MAX_PDO_BITS
+                        and _dummies_ok(bindings.get(first), pair_first)
+                        and _dummies_ok(bindings.get(second), pair_second)):
+                    rpdo = PdoConfig(FunctionCode.RPDO1 + first, pair_first if n == first else pair_second)
         out[n] = NodePdos(n, tp, (rpdo,))
     return out
 

@@ -36,8 +36,9 @@ def read_abort(node: int, index: int, sub: int, code: int) -> list:
             Rx(0x580 + node, struct.pack("<BHBI", 0x80, index, sub, code))]
 
 
-def pdo_procedure(node, comm, mapi, cob, entries):
-    s = write(node, comm, 1, 0xC0000000 | cob, 4) + write(node, comm, 2, 1, 1) + write(node, mapi, 0, 0, 1)
+def pdo_procedure(node, comm, mapi, cob, entries, *, read_first=True):
+    # bring-up reads the mapping in force first (configure_pdos, issue 13): here an empty one
+    s = (read(node, mapi, 0, 0, 1) if read_first else []) + write(node, comm, 1, 0xC0000000 | cob, 4) + write(node, comm, 2, 1, 1) + write(node, mapi, 0, 0, 1)
     for k, raw in enumerate(entries, start=1):
         s += write(node, mapi, k, raw, 4)
     return s + write(node, mapi, 0, len(entries), 1) + write(node, comm, 1, 0x40000000 | cob, 4)
@@ -83,7 +84,8 @@ def test_tpdo1_mapping_procedure_bytes():
 
 def test_shared_rpdo_of_second_node_uses_dummies_and_first_nodes_cob():
     cfg = default_layout([1, 2])[2].rpdos[0]
-    script = pdo_procedure(2, 0x1400, 0x1600, 0x201, [0x00030010, 0x00060010, 0x20000010, 0x60400010])
+    script = pdo_procedure(2, 0x1400, 0x1600, 0x201, [0x00030010, 0x00060010, 0x20000010, 0x60400010],
+                           read_first=False)
     with_sdo(script, lambda s: configure_pdo(s, 0x1400, 0x1600, cfg), node=2)
 
 
