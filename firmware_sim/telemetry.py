@@ -213,7 +213,7 @@ class DriveTelemetry:
 
     # --- the thread -------------------------------------------------------------------------------
     def _loop(self) -> None:
-        rerunio.background_thread_settings()  # never at the drives' real-time priority, on their CPU
+        rerunio.background_thread_settings(holds_interpreter=True)  # never at the drives' priority, on their CPU
         while True:
             stopping = self._stop.wait(self.flush_s)
             try:

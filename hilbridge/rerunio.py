@@ -188,15 +188,26 @@ def serve_web_viewer(say: Callable[[str], None]) -> tuple[str, str, subprocess.P
     return url, web_url, proc
 
 
-def background_thread_settings() -> None:
-    """The calling thread at SCHED_OTHER on every CPU of the machine. ``rt.setup_process`` gives
-    SCHED_FIFO and one CPU to the process's first thread, and every thread inherits them: a
-    telemetry thread (and rerun's encoder and sink threads, started by the thread that makes the
-    recording stream) would run at the cycle thread's priority on its CPU, where a FIFO thread is
-    never preempted by an equal one (a flush of a few ms then delays the SYNC, and a 100 ms stall
-    loses the drives' heartbeat: seen in the real-time run). Linux only; elsewhere nothing."""
+def background_thread_settings(*, holds_interpreter: bool = False) -> None:
+    """The calling thread off the cycle thread's real-time policy and CPU, on every CPU of the
+    machine. ``rt.setup_process`` gives SCHED_FIFO and one CPU to the process's first thread, and
+    every thread inherits them: a telemetry thread (and rerun's encoder and sink threads, started
+    by the thread that makes the recording stream) would run at the cycle thread's priority on its
+    CPU, where a FIFO thread is never preempted by an equal one (a flush of a few ms then delays
+    the SYNC, and a 100 ms stall loses the drives' heartbeat: seen in the real-time run).
+
+    ``holds_interpreter``: a thread that runs Python (it holds the interpreter lock while it does)
+    goes to SCHED_FIFO priority 1 when the process runs at a higher FIFO priority, not to
+    SCHED_OTHER: at SCHED_OTHER any other process of the machine may preempt it while it holds the
+    lock, and the cycle thread, at the top priority, then waits for the lock behind a thread that
+    does not run (a priority inversion; SYNCs 10 ms late were seen). At FIFO 1 only the real-time
+    threads preempt it, and the cycle thread takes the lock at its next release. Every other
+    thread (rerun's, which work without the lock) goes to SCHED_OTHER. Linux only; elsewhere nothing."""
     with contextlib.suppress(AttributeError, OSError, ValueError):
-        if os.sched_getscheduler(0) != os.SCHED_OTHER:
+        policy = os.sched_getscheduler(0)
+        if policy == os.SCHED_FIFO and holds_interpreter and os.sched_getparam(0).sched_priority > 1:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+        elif policy != os.SCHED_OTHER:
             os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     with contextlib.suppress(AttributeError, OSError, ValueError):
         os.sched_setaffinity(0, range(os.cpu_count() or 1))

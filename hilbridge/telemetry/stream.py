@@ -156,7 +156,7 @@ class RunTelemetry:
 
     # --- the thread ---------------------------------------------------------------------------
     def _loop(self) -> None:
-        background_thread_settings()  # never at the cycle thread's real-time priority, on its CPU
+        background_thread_settings(holds_interpreter=True)  # never at the cycle thread's priority, on its CPU
         cpu0 = time.thread_time()
         try:
             while not self._stop.wait(self.flush_s):
