@@ -15,6 +15,7 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Callable
 
 import can
 
@@ -67,11 +68,13 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, *, wrap_bus: Callable[[can.BusABC], can.BusABC] | None = None) -> int:
+    """``wrap_bus``: applied to the opened bus (a fault-injecting wrapper of the robustness
+    campaign, ``hilbridge.conformance.faulty_sim``); the wrapper is shut down at the end."""
     args = build_parser().parse_args(argv)
     one_line_warnings("firmware-sim")
     try:
-        return _run(args)
+        return _run(args, wrap_bus)
     except KeyboardInterrupt:  # before the drives are up (the signal handlers stop them after)
         print("firmware-sim: interrupted before the drives were on the bus", file=sys.stderr)
         return 130
@@ -79,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
         return report_error("firmware-sim", err, debug_wanted(args))
 
 
-def _run(args: argparse.Namespace) -> int:
+def _run(args: argparse.Namespace, wrap_bus: Callable[[can.BusABC], can.BusABC] | None = None) -> int:
     from firmware_sim.physics import build_plant
     from hilbridge.config import load_config
     from hilbridge.trajectory import make_trajectory
@@ -94,6 +97,8 @@ def _run(args: argparse.Namespace) -> int:
     plant = build_plant(cfg, robot=robot)
     plant.reset_at_rest(start)
     bus = open_bus(settings)
+    if wrap_bus is not None:
+        bus = wrap_bus(bus)
     if settings.interface == "virtual":
         print("firmware-sim: note: a virtual bus reaches only this process; give the bus of the master, "
               "e.g. --interface socketcan --channel vcan0", file=sys.stderr)

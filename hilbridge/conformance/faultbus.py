@@ -14,19 +14,27 @@ the same faults for the same frames) and only for frames ``match`` selects (all 
   if none comes, so that it is late but not lost).
 
 ``counters`` says what was done. The wrapper owns ``inner`` (``shutdown`` shuts it down).
+
+On python-can's ``udp_multicast`` every sender gets its own frames back, which the master's
+``Network`` and the ``DriveHost`` drop only on a bus they know to be ``udp_multicast``: the wrapper
+drops them itself (:class:`~hilbridge.protocol.own_echo.OwnEcho`, the frames it actually sent),
+before any fault, so that either side can be wrapped on that bus too.
 """
 
 from __future__ import annotations
 
 import random
+import threading
 import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import can
+from can.interfaces.udp_multicast import UdpMulticastBus
 
 from hilbridge.errors import ConfigError
+from hilbridge.protocol.own_echo import OwnEcho
 
 MessageMatch = Callable[[can.Message], bool]
 
@@ -43,6 +51,10 @@ class TransportFaults:
     directions: tuple[str, ...] = ("rx",)
     seed: int = 0
     match: MessageMatch | None = field(default=None, compare=False)
+    after_first_sync: bool = False
+    """No fault until the first SYNC (COB-ID 0x080) has been received or sent: bring-up by SDO
+    untouched, the cyclic phase faulted (where no ``match`` can be switched from outside: a
+    drive process)."""
 
     def __post_init__(self) -> None:
         for name in ("drop", "duplicate", "delay", "reorder"):
@@ -73,6 +85,7 @@ class FaultyBus(can.BusABC):
         self.inner = inner
         self.faults = faults
         self.counters = FaultCounters()
+        self._armed = not faults.after_first_sync
         self.channel_info = f"faulty({inner.channel_info})"
         self._rng = random.Random(faults.seed)
         self._rx_held: deque[tuple[float, can.Message]] = deque()  # (due time, message), in order
@@ -80,10 +93,27 @@ class FaultyBus(can.BusABC):
         self._rx_behind: tuple[float, can.Message] | None = None
         self._ready: deque[can.Message] = deque()  # received, to hand out in this order
         self._tx_held: deque[tuple[float, can.Message]] = deque()
+        self.own_echo: OwnEcho | None = OwnEcho() if isinstance(inner, UdpMulticastBus) else None
+        # sends come from several threads (a periodic task's, the caller's): each registered and
+        # sent under one lock, so that the copies come back in the registered order
+        self._echo_lock = threading.Lock()
+
+    def _send_inner(self, msg: can.Message, timeout: float | None = None) -> None:
+        echo = self.own_echo
+        if echo is None:
+            self.inner.send(msg, timeout)
+            return
+        with self._echo_lock:
+            echo.sent(msg.arbitration_id, bytes(msg.data))
+            self.inner.send(msg, timeout)
 
     # ------------------------------------------------------------------ deciding
     def _fate(self, msg: can.Message, direction: str) -> str:
         f = self.faults
+        if not self._armed:
+            if msg.arbitration_id != 0x080 or msg.is_extended_id:
+                return "pass"
+            self._armed = True  # this SYNC is the first frame subject to the faults
         if direction not in f.directions or (f.match is not None and not f.match(msg)):
             return "pass"
         self.counters.frames += 1
@@ -106,15 +136,15 @@ class FaultyBus(can.BusABC):
             self.counters.reordered += fate == "reorder"
             self._tx_held.append((time.monotonic() + (self.faults.delay_s if fate == "delay" else 0.0), msg))
             return
-        self.inner.send(msg, timeout)
+        self._send_inner(msg, timeout)
         if fate == "duplicate":
             self.counters.duplicated += 1
-            self.inner.send(msg, timeout)
+            self._send_inner(msg, timeout)
 
     def _flush_tx(self) -> None:
         now = time.monotonic()
         while self._tx_held and self._tx_held[0][0] <= now:
-            self.inner.send(self._tx_held.popleft()[1])
+            self._send_inner(self._tx_held.popleft()[1])
 
     # ------------------------------------------------------------------ receiving
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
@@ -134,11 +164,19 @@ class FaultyBus(can.BusABC):
             for due_s in ([self._rx_held[0][0]] if self._rx_held else []) + ([behind[0]] if behind else []):
                 wait = max(0.0, due_s - now) if wait is None else min(wait, max(0.0, due_s - now))
             msg = self.inner.recv(wait)
-            if msg is not None:
+            if msg is not None and not self._own(msg):
                 self._arrived(msg)
             elif deadline is not None and time.monotonic() >= deadline and not self._ready and not (
                     self._rx_held and self._rx_held[0][0] <= time.monotonic()):
                 return None, False
+
+    def _own(self, msg: can.Message) -> bool:
+        """A copy of a frame this wrapper sent (udp_multicast), consumed."""
+        echo = self.own_echo
+        if echo is None or msg.is_extended_id:
+            return False
+        with self._echo_lock:
+            return echo.take(msg.arbitration_id, msg.data)
 
     def _arrived(self, msg: can.Message) -> None:
         """Queue what ``recv`` hands out for a frame that came from ``inner``."""

@@ -202,3 +202,63 @@ class MovingPlant(RestPlant):
 
     def advance(self, motor_torque_nm, period_s):
         self.q += 2.0 * period_s
+
+
+def test_faults_after_the_first_sync_leave_bring_up_alone():
+    channel = f"fs-{uuid.uuid4().hex[:8]}"
+    a = VirtualBus(channel=channel)
+    fb = FaultyBus(VirtualBus(channel=channel), TransportFaults(drop=1.0, after_first_sync=True))
+    import can
+
+    try:
+        for cob in (0x601, 0x602, 0x080, 0x603, 0x080):
+            a.send(can.Message(arbitration_id=cob, data=b"\x00", is_extended_id=False))
+        got = []
+        while (m := fb.recv(0.2)) is not None:
+            got.append(m.arbitration_id)
+        assert got == [0x601, 0x602]  # from the first SYNC on, everything is dropped (that SYNC too)
+        assert fb.counters.frames == 3 and fb.counters.dropped == 3
+    finally:
+        fb.shutdown()
+        a.shutdown()
+
+
+def test_faulty_sim_options():
+    from hilbridge.conformance.faulty_sim import parse_faults
+
+    f = parse_faults("drop=0.05, delay=0.02,delay_s=0.002,directions=rx+tx,seed=3")
+    assert (f.drop, f.delay, f.delay_s, f.directions, f.seed, f.after_first_sync) == (
+        0.05, 0.02, 0.002, ("rx", "tx"), 3, True)
+    for bad, why in (("drop", "is not KEY=VALUE"), ("lose=0.1", "unknown key 'lose'"), ("drop=x", "'drop=x'"),
+                     ("drop=2", "drop rate must be in 0..1"), ("directions=up", "directions are 'rx' and 'tx'")):
+        with pytest.raises(ConfigError, match=why):
+            parse_faults(bad)
+
+
+@pytest.mark.parametrize("direction", ["tx", "rx"])
+def test_the_drives_side_losing_one_joints_frames_stops_the_run_naming_it(direction):
+    """FaultyBus around the drive host's bus: node 2's TPDOs lost as it sends them (tx), or the
+    SYNC lost as the drives receive it (rx: no drive answers that SYNC): the 3rd cycle stops the run
+    naming the nodes, and the master's shutdown leaves both drives safe."""
+    channel = f"drv-{uuid.uuid4().hex[:8]}"
+    match = (lambda m: m.arbitration_id in (0x182, 0x282)) if direction == "tx" else (lambda m: m.arbitration_id == 0x80)
+    sw = Switch(match)
+    drive_bus = FaultyBus(VirtualBus(channel=channel, receive_own_messages=False),
+                          TransportFaults(drop=1.0, directions=(direction,), match=sw))
+    bus = VirtualBus(channel=channel, receive_own_messages=False)
+    try:
+        with DriveHost(drive_bus, RestPlant(len(NODES)), NODES, PERIOD_S, clock="lockstep") as host:
+            with Master(bus, _config()) as m:
+                m.bring_up()
+                sw.on = True
+                done = 0
+                with pytest.raises(BusTimeoutError, match=r"nodes \[2\]" if direction == "tx" else r"nodes \[1, 2\]"):
+                    for _ in range(50):
+                        m.exchange(DriveCommands(np.full(len(NODES), 1.0)))
+                        done += 1
+            assert done == 2, done
+            assert drive_bus.counters.dropped >= 3
+            _safe(host)
+    finally:
+        bus.shutdown()
+        drive_bus.shutdown()
