@@ -23,7 +23,9 @@ application is written here the way a user of canopen writes it, and no more:
   clipped to 0x6072 at once, zero unless operation enabled; 0x6077 the torque applied. The
   0x6007 reaction to NMT stop, pre-operational and reset communication out of operation
   enabled. No fault source (nothing to inject one with).
-- No heartbeat consumer (0x1016 is stored, never acted on), no SYNC-loss watch, no EMCY, no
+- EMCY (canopen's ``EmcyProducer``, on 0x80 + node whatever 0x1014 says) only for an RPDO too
+  short for its mapping (checked on reception): 0x8210, and 0000 with the next good one.
+- No heartbeat consumer (0x1016 is stored, never acted on), no SYNC-loss watch, no
   SDO block transfer (canopen's server answers a block download with an abort, a block upload
   with a normal upload): that is canopen's ``LocalNode`` as it is.
 
@@ -163,6 +165,7 @@ class LocalNodeJoint:
         self.pending: list[PdoMap] = []  # RPDOs received since the last SYNC (synchronous ones)
         self.rpdos_applied = 0
         self.rpdos_refused = 0
+        self.rpdo_error = False
         self.target_nm = 0.0  # the last torque command written (0x2000 or 0x6071), N m
         self.applied_nm = 0.0  # the torque applied now, N m
         self.limited = False
@@ -256,6 +259,7 @@ class LocalNodeJoint:
         else:
             self.node.data_store.clear()
             self.state, self.last_cw, self.target_nm, self.limited = State.SWITCH_ON_DISABLED, 0, 0.0, False
+            self.rpdo_error = False
             self._apply_torque(0.0)
             self._publish()
         self.read_pdos()
@@ -286,6 +290,10 @@ class LocalNodeJoint:
     def _on_rpdo(self, m: PdoMap) -> None:
         if not self.operational:
             return
+        if len(m.data) * 8 < sum(v.length for v in m.map):  # checked on reception, for every type
+            self.rpdos_refused += 1
+            self._rpdo_error(True)
+            return
         if m.trans_type is not None and m.trans_type <= 240:
             self.pending.append(m)
         else:
@@ -300,10 +308,25 @@ class LocalNodeJoint:
                     self.node.set_data(var.index, var.subindex, var.get_data())
         except canopen.SdoAbortedError:  # too short for its mapping, or a refused value: dropped
             self.rpdos_refused += 1
+            self._rpdo_error(True)
             return
         finally:
             m.data = saved
         self.rpdos_applied += 1
+        self._rpdo_error(False)
+
+    def _rpdo_error(self, present: bool) -> None:
+        """EMCY 0x8210 (PDO not processed due to length error) through canopen's EmcyProducer
+        when the error comes, EMCY 0000 when it goes; 0x1001 bits 0 and 4 while it lasts."""
+        if present == self.rpdo_error:
+            return
+        self.rpdo_error = present
+        register = 0x11 if present else 0x00
+        self._put(0x1001, 0, register)
+        if present:
+            self.node.emcy.send(0x8210, register)
+        else:
+            self.node.emcy.reset(register)
 
     # the cycle
     def on_sync(self, sample: dict[str, float]) -> None:
@@ -362,6 +385,7 @@ class LocalNodeRig:
         self.make_plant, self.period_s = make_plant, period_s
         self.plant = make_plant()
         self.network = canopen.Network(bus)
+        self.network.NOTIFIER_CYCLE = 0.05  # its receive timeout: the stop at the end waits for it
         self.send_bootup = send_bootup
         self.joints = [LocalNodeJoint(n, eds_path) for n in node_ids]
         for j in self.joints:

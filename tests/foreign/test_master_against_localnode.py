@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from hilbridge.busrun import make_bus_factory, master_config
+from hilbridge.errors import NodeFaultError
 from hilbridge.experiment.paper import run_experiment
 from hilbridge.master import Master
 from hilbridge.signals import DriveCommands
@@ -165,3 +166,30 @@ def test_shutdown_with_answers_slower_than_its_timeout_still_disarms_the_consume
     for j in rig.joints:
         assert j.state == State.SWITCH_ON_DISABLED and j.node.nmt.state == "PRE-OPERATIONAL"
         assert j.get(0x1016, 1) == 0, f"node {j.node.id}: consumer still armed: 0x{j.get(0x1016, 1):08X}"
+
+
+def test_an_emcy_of_canopens_producer_stops_the_run(foreign_arm, short_cfg):
+    """canopen's EmcyProducer frame (8 bytes, code, error register) is decoded by the master's
+    EMCY consumer: an RPDO too short for its mapping (sent by a third party) makes the drive
+    send EMCY 0x8210, and the master stops in the next cycle naming the node and the code."""
+    rig = foreign_arm.rig
+    first = rig.joints[0].node.id
+    injector = can.Bus(interface="virtual", channel=foreign_arm.channel)
+    try:
+        with pytest.raises(NodeFaultError) as info:
+            with Master(foreign_arm.bus, master_config(short_cfg)) as master:
+                master.bring_up()
+                master.exchange(DriveCommands(np.zeros(2)))
+                cob = master.layout.nodes[first].rpdos[0].cob_id
+                master.send_commands(np.zeros(2))
+                injector.send(can.Message(arbitration_id=cob, data=b"\x00\x00", is_extended_id=False))
+                for _ in range(3):
+                    master.exchange(None)
+    finally:
+        injector.shutdown()
+    assert info.value.node_id == first and info.value.code == 0x8210, info.value
+    assert "0x8210" in str(info.value)
+    rec = [r for r in master.emcy.history if r.emcy.node_id == first][0]
+    assert (rec.emcy.code, rec.emcy.error_register) == (0x8210, 0x11)
+    assert rig.joints[0].rpdos_refused >= 1
+    assert all(j.state == State.SWITCH_ON_DISABLED for j in rig.joints)  # left safe all the same
