@@ -3,8 +3,9 @@
 All frames are built and parsed by :mod:`hilbridge.protocol.codec`; this module only does the
 conversation: send a request, wait for the answer of the server on 0x580 + node, check it,
 continue. A server abort raises :class:`SdoAbortError` with the server's code; a wrong answer
-(other object, wrong toggle, wrong size) aborts the transfer locally and raises the same error
-with the code the client sent; no answer in time sends abort 0x05040000 and raises
+(wrong service, toggle or size) aborts the transfer locally and raises the same error with the
+code the client sent; an answer or abort naming another object is a late answer of an earlier
+transfer and is dropped (the wait goes on); no answer in time sends abort 0x05040000 and raises
 :class:`SdoTimeoutError`; a failing bus raises :class:`BusError` at once (the network wakes the
 wait). Every error names the node and the object.
 
@@ -42,6 +43,10 @@ def dictionary_for(node_id: int, eds_path: str | Path | None = None) -> DeviceDi
     return load_dictionary(node_id, eds_path)
 
 
+#: the server's answers that name their object (index, sub-index)
+_NAMED_ANSWERS = (SdoKind.UPLOAD_INITIATE_RESPONSE, SdoKind.DOWNLOAD_INITIATE_RESPONSE, SdoKind.ABORT)
+
+
 class SdoClient:
     """The SDO client of the master for one server node.
 
@@ -61,6 +66,8 @@ class SdoClient:
         self.node_id = node_id
         self.timeout_s = self.TIMEOUT_S if timeout_s is None else timeout_s
         self._dictionary = dictionary
+        #: answers dropped as the late answers of earlier, timed-out transfers (see ``_receive``)
+        self.late_answers = 0
         self._rx: queue.Queue[Frame | None] = queue.Queue()  # None: woken for a bus error
         self._cob_rx = FunctionCode.SDO_TX + node_id  # server -> client
         network.subscribe(self._cob_rx, self._on_frame)
@@ -294,32 +301,53 @@ class SdoClient:
         self.network.send(frame)
         return self._receive(index, sub)
 
-    def _receive_raw(self, index: int, sub: int) -> Frame:
-        """The next frame of the server, undecoded; none in time aborts (0x05040000) and raises."""
+    def _receive_raw(self, index: int, sub: int, deadline: float | None = None,
+                     stray: SdoMessage | None = None) -> Frame:
+        """The next frame of the server, undecoded, by ``deadline`` (monotonic s; None: the
+        timeout from now); none in time aborts (0x05040000) and raises, saying what ``stray``
+        answer came instead."""
         try:
-            return self._answer()
+            return self._answer(deadline)
         except queue.Empty:
             self._send_abort(index, sub, SdoAbort.TIMEOUT)
+            instead = (f"; an answer for 0x{stray.index:04X}:{stray.sub:02X} came instead, taken for the late "
+                       f"answer of an earlier transfer" if stray is not None else "")
             raise SdoTimeoutError(
                 self.node_id, index, sub, SdoAbort.TIMEOUT,
-                f"no answer within {self.timeout_s * 1e3:.0f} ms, transfer aborted",
+                f"no answer within {self.timeout_s * 1e3:.0f} ms, transfer aborted{instead}",
             ) from None
 
     def _receive(self, index: int, sub: int) -> SdoMessage:
-        """The next answer of the server, decoded; a server abort raises ``SdoAbortError``."""
-        raw = self._receive_raw(index, sub)
-        try:
-            msg = codec.decode_sdo(raw)
-        except ProtocolError as exc:
-            self._fail(index, sub, SdoAbort.COMMAND_SPECIFIER, f"undecodable answer {raw}: {exc}")
-        if msg.kind == SdoKind.ABORT:
-            raise SdoAbortError(self.node_id, index, sub, msg.abort_code, describe(msg.abort_code))
-        return msg
+        """The next answer of the server for this object, decoded; a server abort raises
+        ``SdoAbortError``.
 
-    def _answer(self) -> Frame:
+        An initiate response or abort that names another object is the late answer of an
+        earlier transfer that timed out here (a slow server answers after our abort; CiA 301
+        has no transfer id): it is dropped (``late_answers``) and the wait goes on to the same
+        deadline, so that it is neither taken for this transfer's failure nor its abort code
+        for this object's.
+        """
+        deadline = time.monotonic() + self.timeout_s
+        stray: SdoMessage | None = None
+        while True:
+            raw = self._receive_raw(index, sub, deadline, stray)
+            try:
+                msg = codec.decode_sdo(raw)
+            except ProtocolError as exc:
+                self._fail(index, sub, SdoAbort.COMMAND_SPECIFIER, f"undecodable answer {raw}: {exc}")
+            if msg.kind in _NAMED_ANSWERS and (msg.index, msg.sub) != (index, sub):
+                self.late_answers += 1
+                stray = msg
+                continue
+            if msg.kind == SdoKind.ABORT:
+                raise SdoAbortError(self.node_id, index, sub, msg.abort_code, describe(msg.abort_code))
+            return msg
+
+    def _answer(self, deadline: float | None = None) -> Frame:
         # raises queue.Empty on timeout, BusError as soon as the bus fails
         network = self.network
-        deadline = time.monotonic() + self.timeout_s
+        if deadline is None:
+            deadline = time.monotonic() + self.timeout_s
         if not network.paused:
             while True:
                 network.raise_if_bus_error()

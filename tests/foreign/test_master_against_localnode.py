@@ -163,6 +163,10 @@ def test_shutdown_with_answers_slower_than_its_timeout_still_disarms_the_consume
         for j in rig.joints:
             j.sdo_delay_s = 0.150
     time.sleep(0.2)  # the last answers
+    # the answers that come after their timeouts are not taken for the next write's ('0x05040001
+    # unexpected answer' on 0x1016:01, before sdo_client dropped them): timeouts, as they were
+    text = str(master.shutdown_report)
+    assert "0x05040000" in text and "0x05040001" not in text, text
     for j in rig.joints:
         assert j.state == State.SWITCH_ON_DISABLED and j.node.nmt.state == "PRE-OPERATIONAL"
         assert j.get(0x1016, 1) == 0, f"node {j.node.id}: consumer still armed: 0x{j.get(0x1016, 1):08X}"

@@ -148,11 +148,31 @@ def test_timeout_sends_abort_and_raises():
     assert info.value.node_id == N and info.value.index == 0x1000
 
 
-def test_answer_to_other_object_is_rejected():
+def test_answer_to_other_object_is_not_taken():
+    """An answer naming another object is never this transfer's: dropped, and without the right
+    one the transfer times out (0x05040000), saying what came instead."""
     script = [tx(RX, "4000100000000000"), rx(TX, "4318100001000000"),
-              tx(RX, "8000100001000405")]  # 0x05040001 command specifier, LE
-    with pytest.raises(SdoAbortError):
-        run(script, lambda s: s.upload(0x1000, 0))
+              tx(RX, "8000100000000405")]  # 0x05040000 timeout, LE
+    with pytest.raises(SdoTimeoutError) as info:
+        run(script, lambda s: s.upload(0x1000, 0), timeout_s=0.05)
+    assert info.value.index == 0x1000 and "an answer for 0x1018:00 came instead" in str(info.value)
+
+
+def test_late_answer_of_a_timed_out_transfer_is_dropped():
+    """A slow server answers a transfer after the client gave up on it: that late answer (here
+    the device type, then an abort of it) comes before the next transfer's own and is dropped,
+    neither taken for the next answer nor its abort code for the next object's."""
+    late = "4300100092010200"  # 0x1000 device type, the answer to the timed-out upload
+    script = [tx(RX, "4000100000000000"), tx(RX, "8000100000000405"),
+              tx(RX, "4018100100000000"), rx(TX, late), rx(TX, "8000100000000405"), rx(TX, "43181001110A0000")]
+
+    def go(sdo):
+        with pytest.raises(SdoTimeoutError):
+            sdo.upload(0x1000, 0)
+        sdo.timeout_s = 0.5
+        return sdo.read(0x1018, 1), sdo.late_answers
+
+    assert run(script, go, timeout_s=0.05) == (0x0A11, 2)
 
 
 def test_nmt_commands_and_bootup_wait():
