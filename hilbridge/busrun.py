@@ -69,6 +69,7 @@ def master_config(cfg: HilConfig) -> MasterConfig:
                           torque_limits_nm=tuple(float(j.torque_limit_nm) for j in cfg.robot.joints),
                           master_id=b.master_node_id, master_heartbeat_s=b.heartbeat_period_s,
                           consumer_time_s=b.heartbeat_timeout_s, identities=identities,
+                          rate_hz=1.0 / cfg.control.period_s, bitrate_bit_per_s=float(b.bitrate_bit_per_s),
                           link_speed_limit_rad_per_s=cfg.plausibility.link_speed_limit_rad_per_s,
                           deflection_limit_rad=cfg.plausibility.deflection_limit_rad)
     mode = ClockMode.LOCKSTEP if b.clock == "lockstep" else ClockMode.REALTIME
@@ -176,6 +177,24 @@ def _warn_if_over_budget(cfg: HilConfig, interface: str | None = None) -> None:
     print(f"[hilbridge] warning: {text}; fine on a {interface} bus, not on a real one", file=sys.stderr)
 
 
+def _check_layout_in_force(cfg: HilConfig, law: str, master: Master, interface: str) -> None:
+    """The bus budget of the PDOs bring-up left in force (a drive kept its own mapping), per node,
+    against ``bus.pdo.load_limit_percent``: over it an error on a bus with a bit rate, else a warning."""
+    rate_hz, bitrate = 1.0 / cfg.control.period_s, cfg.bus.bitrate_bit_per_s
+    nodes = master.layout.nodes
+    b = busload.budget_for_layout(nodes, rate_hz, bitrate)
+    shares = "; ".join(f"node {s.node_id} {100 * s.load:.1f} %" for s in busload.per_node(nodes, rate_hz, bitrate).values())
+    limit = cfg.bus.pdo.load_limit_percent / 100
+    text = (f"the PDOs in force need {100 * b.load:.1f} % of a {bitrate} bit/s bus at {rate_hz:g} Hz "
+            f"(limit {100 * limit:.0f} %; per node: {shares})")
+    if b.fits(limit):
+        print(f"[hilbridge] {law}: {text}", file=sys.stderr, flush=True)
+    elif interface not in UNTIMED_INTERFACES:
+        raise BusLoadError(f"{text}: too much for the {interface} bus")
+    else:
+        print(f"[hilbridge] {law}: warning: {text}; fine on a {interface} bus, not on a real one", file=sys.stderr, flush=True)
+
+
 def make_bus_factory(cfg: HilConfig, robot, *, out_dir: Path, embedded: bool, settings: BusSettings | None = None,
                      interface: str | None = None, channel: str | None = None, bitrate: int | None = None,
                      log_channel: str | None = None):
@@ -237,6 +256,8 @@ def make_bus_factory(cfg: HilConfig, robot, *, out_dir: Path, embedded: bool, se
             for n, lines in master.report.kept_mappings.items():
                 for line in lines:
                     print(f"[hilbridge] {law}: node {n}: {line}", file=sys.stderr, flush=True)
+            if master.report.pdos:  # the layout in force is not the asked one: its budget, per node
+                _check_layout_in_force(cfg, law, master, interface or base.interface)
             note = torque_sensor_note(cfg.torque_sensors(), cfg.node_ids)
             if note is not None:
                 print(f"[hilbridge] {law}: {note}", file=sys.stderr, flush=True)

@@ -94,6 +94,8 @@ class DriveNode:
         self.store.after_write[OD_FAULT_INJECTION] = lambda i, s, v: self.axis.fault(int(v))
         self._last_link_counts: int | None = None  # 0x6064 at the previous sample
         self._sample_plan = sample_plan(profile)
+        if profile is not None and profile.profile.name != "ours":  # as many real drives: map in pre-operational only
+            self.store.mapping_allowed = lambda: self.nmt.state is NmtState.PRE_OPERATIONAL
         #: injected sensor faults (tests, fault campaigns: firmware_sim.drive.sensor_faults)
         self.sensor_faults = SensorFaults()
         self._last_link_rad: float | None = None  # the link position and time of the previous sample

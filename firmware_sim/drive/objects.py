@@ -54,6 +54,9 @@ class ObjectStore:
         self.values = self._values
         self.pdo_version = 0
         self.validators: dict[int, Hook] = {}  # by index, run before the value is stored
+        #: whether PDO mappings may be written now; a drive that maps only in pre-operational (the
+        #: generic CiA 402 drive) answers 0x08000022 otherwise (``pdo_rules``)
+        self.mapping_allowed: Callable[[], bool] = lambda: True
         self.after_write: dict[int, Hook] = {}  # by index, run after the value is stored
 
     # --- the drive's own access

@@ -1,7 +1,7 @@
 """Write rules of the PDO communication and mapping parameters (CiA 301 §7.5.2.35..38).
 
 Mapping may be changed only while the PDO is disabled (COB-ID bit 31 set) and its entry count
-(sub 0) is 0; the count is checked against the 64-bit payload when written. A COB-ID with bit
+(sub 0) is 0 (and, on a drive that says so, ``ObjectStore.mapping_allowed``, only in pre-operational); the count is checked against the 64-bit payload when written. A COB-ID with bit
 31 set may carry a new identifier (the PDO is being disabled and moved at once, which masters
 do in one write); a COB-ID that keeps the PDO enabled must not change its identifier.
 """
@@ -173,6 +173,8 @@ def _comm(store: ObjectStore, index: int, sub: int, value: Value, *, rx: bool) -
 
 
 def _map(store: ObjectStore, index: int, sub: int, value: Value, *, rx: bool) -> None:
+    if not store.mapping_allowed():  # a drive that maps only in pre-operational
+        raise store.abort(index, sub, SdoAbort.CANNOT_STORE_STATE)
     comm = comm_of_map(index)
     if not int(store.get(comm, 1)) & PDO_COB_DISABLED:
         raise store.abort(index, sub, SdoAbort.CANNOT_STORE_STATE)

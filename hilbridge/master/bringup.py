@@ -15,7 +15,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 from hilbridge.errors import BringUpError, BusError, HilbridgeError, NodeFaultError, SdoAbortError, without_node
-from hilbridge.protocol import signal_table
+from hilbridge.protocol import busload, signal_table
+from hilbridge.protocol import pdo as pdo_codec
 from hilbridge.protocol.cia402 import Command, state_from_statusword
 from hilbridge.protocol.constants import (
     MASTER_NODE_ID,
@@ -36,6 +37,7 @@ from hilbridge.protocol.constants import (
     PDO_COB_DISABLED,
     AbortConnectionOption,
     Cia402State,
+    FunctionCode,
     NmtCommand,
     OperationMode,
     SdoAbort,
@@ -81,6 +83,10 @@ class BringUpConfig:
     enable_timeout_s: float = 0.5
     torque_limits_nm: tuple[float, ...] = ()
     """Per-node torque limits (N m), in ``node_ids`` order; empty: ``torque_limit_nm`` for every node."""
+    rate_hz: float = 0.0
+    """The cycle rate (Hz) and ``bitrate_bit_per_s`` the bus: for the bus budget in the messages
+    of a drive that has fewer PDOs than asked (0: not known, no budget given)."""
+    bitrate_bit_per_s: float = 0.0
     identities: Mapping[int, tuple[int, int]] = field(default_factory=dict)
     """Per node, (vendor id, product code) where it differs from ``vendor_id``/``product_code``
     (a drive of another type: the identity in its EDS)."""
@@ -230,7 +236,7 @@ def _keep_existing(sdo: SdoClient, comm_index: int, map_index: int, cfg: PdoConf
 
 
 def configure_pdos(sdo: SdoClient, pdos: NodePdos, binding: DriveBinding | None = None,
-                   report: BringUpReport | None = None) -> NodePdos:
+                   report: BringUpReport | None = None, *, budget: tuple[float, float] | None = None) -> NodePdos:
     """Configure the node's TPDOs and RPDOs in order (0x1800.., 0x1400..), disable the others, and
     return the PDOs in force.
 
@@ -238,48 +244,103 @@ def configure_pdos(sdo: SdoClient, pdos: NodePdos, binding: DriveBinding | None 
     COB-ID and transmission type are written). Where writing the mapping is refused (aborts
     0x06010002, 0x06040041, 0x06040042: fixed, or not this way) the drive's own mapping is kept
     and used if, all PDOs together, the node still carries every signal its profile needs (the
-    master decodes whatever the drive maps, in the drive's order); otherwise ``BringUpError``
-    names the drive, the PDO, what it maps and what would fit. Asking for more PDOs than the
-    drive's EDS has is a ``BringUpError`` too.
+    master decodes whatever the drive maps, in the drive's order, skipping objects of no signal);
+    a TPDO's asked objects that the kept mapping lacks move to the next TPDOs that take them
+    (the drive's spare TPDOs too), and objects a TPDO in force already carries are not asked
+    twice. Otherwise ``BringUpError`` names the drive, the PDO, what it maps and what would fit. Asking for more PDOs than the
+    drive's EDS has is a ``BringUpError`` too, with the node's bus budget if ``budget`` (rate in
+    Hz, bit rate in bit/s) is given.
     """
     used: dict[int, list[PdoConfig]] = {OD_TPDO_COMM: [], OD_RPDO_COMM: []}
+    refusals: list[str] = []  # which PDO refused what, and what it keeps
     for base_comm, base_map, configs in ((OD_TPDO_COMM, OD_TPDO_MAP, pdos.tpdos), (OD_RPDO_COMM, OD_RPDO_MAP, pdos.rpdos)):
         kind = "TPDO" if base_comm == OD_TPDO_COMM else "RPDO"
         offered = _offered(sdo, base_comm)
         if len(configs) > offered:
             bits = sum(c.mapping.bit_length for c in configs)
+            share = ""
+            if budget is not None and budget[0] > 0 and budget[1] > 0:
+                s = busload.per_node({pdos.node_id: pdos}, budget[0], budget[1])[pdos.node_id]
+                share = (f"; as asked the node's PDOs take {s.frames} frames, {s.bits_per_cycle:.0f} bits a cycle, "
+                         f"{100 * s.load:.1f} % of the {budget[1]:.0f} bit/s bus at {budget[0]:g} Hz")
             raise BringUpError(
                 f"{_drive(sdo, binding)}: the layout asks for {len(configs)} {kind}s ({bits} bits of signals), "
-                f"the drive has {offered} (0x{base_comm:04X}..0x{base_comm + offered - 1:04X} in its EDS): map fewer "
-                f"signals per joint (bus.pdo.nodes) or fewer PDOs; 'hilbridge busload --config FILE' gives the budget")
-        for k, cfg in enumerate(configs):
+                f"the drive has {offered} (0x{base_comm:04X}..0x{base_comm + offered - 1:04X} in its EDS){share}: map "
+                f"fewer signals per joint (bus.pdo.nodes) or fewer PDOs; 'hilbridge busload --config FILE' gives the budget")
+        carried: set[tuple[int, int]] = set()  # objects a TPDO in force carries already
+        displaced: list[MapEntry] = []  # objects asked of a TPDO that kept the drive's mapping
+        slots = offered if kind == "TPDO" else len(configs)
+        for k in range(slots):
             comm, mapi = base_comm + k, base_map + k
+            if kind == "TPDO":
+                cfg = _tpdo_plan(configs[k] if k < len(configs) else None, k, pdos.node_id, carried, displaced)
+                if cfg is None:
+                    disable_pdo(sdo, comm)
+                    continue
+            else:
+                cfg = configs[k]
             existing = _step(sdo, f"reading {kind}{k + 1} mapping 0x{mapi:04X}", lambda: read_mapping(sdo, mapi))
             if existing == cfg.mapping:
                 used[base_comm].append(_keep_existing(sdo, comm, mapi, cfg, existing))
+                carried |= {e.key for e in existing.objects}
                 continue
             try:
                 configure_pdo(sdo, comm, mapi, cfg)
                 used[base_comm].append(cfg)
+                carried |= {e.key for e in cfg.mapping.objects}
             except BringUpError as err:
                 cause = err.__cause__
                 if not (isinstance(cause, SdoAbortError) and cause.code in REFUSED_MAPPING):
                     raise
-                kept = _keep_existing(sdo, comm, mapi, cfg, existing)
-                used[base_comm].append(kept)
+                known = binding.by_key if binding is not None else signal_table.BY_KEY
+                alien = [e for e in existing.objects if e.key not in known]
+                if kind == "RPDO" and alien:  # the master would have to make up their values
+                    raise BringUpError(
+                        f"{_drive(sdo, binding)}: {kind}{k + 1} 0x{mapi:04X} refused {_entries_text(cfg.mapping)} "
+                        f"(abort 0x{cause.code:08X}) and maps {_entries_text(existing)}: "
+                        f"{_entries_text(PdoMapping(tuple(alien)))} carry no signal of the profile, the master cannot "
+                        f"command them; a fitting RPDO maps {_entries_text(cfg.mapping)}") from cause
+                useless = kind == "TPDO" and not any(e.key in known for e in existing.objects)
+                if useless:  # it would only load the bus: off
+                    disable_pdo(sdo, comm)
+                else:
+                    used[base_comm].append(_keep_existing(sdo, comm, mapi, cfg, existing))
+                    carried |= {e.key for e in existing.objects}
+                moved = [e for e in cfg.mapping.objects if e.key not in carried] if kind == "TPDO" else []
+                displaced += moved
+                refusals.append(f"{kind}{k + 1} 0x{mapi:04X} refused {_entries_text(cfg.mapping)} "
+                                f"(abort 0x{cause.code:08X}) and maps {_entries_text(existing)}")
                 if report is not None:
+                    tail = f"; {_entries_text(PdoMapping(tuple(moved)))} go in a later TPDO if one takes them" if moved else ""
+                    what = ("it maps no signal of the profile and is disabled" if useless
+                            else "is used")
                     report.kept_mappings.setdefault(sdo.node_id, []).append(
                         f"{kind}{k + 1} 0x{mapi:04X}: the drive refused {_entries_text(cfg.mapping)} "
-                        f"(abort 0x{cause.code:08X}); its own {_entries_text(existing)} is used")
-        for k in range(len(configs), PDOS_PER_DIRECTION):
+                        f"(abort 0x{cause.code:08X}); its own {_entries_text(existing)} {what}{tail}")
+        for k in range(slots, PDOS_PER_DIRECTION):
             disable_pdo(sdo, base_comm + k)
     out = NodePdos(pdos.node_id, tuple(used[OD_TPDO_COMM]), tuple(used[OD_RPDO_COMM]))
-    if out != pdos:
-        _check_carried(sdo, pdos, out, binding)
+    if refusals:
+        _check_carried(sdo, out, binding, refusals)
     return out
 
 
-def _check_carried(sdo: SdoClient, asked: NodePdos, used: NodePdos, binding: DriveBinding | None) -> None:
+def _tpdo_plan(asked: PdoConfig | None, k: int, node_id: int, carried: set[tuple[int, int]],
+               displaced: list[MapEntry]) -> PdoConfig | None:
+    """TPDO k as it is to be asked of the drive: the asked one without the objects an earlier TPDO
+    in force carries already, and then as many of the ``displaced`` objects (asked of a TPDO whose
+    fixed mapping did not have them; taken from the list) as fit 64 bits. None: nothing left for it."""
+    entries = [e for e in (asked.mapping.entries if asked is not None else ()) if e.key not in carried]
+    while displaced and sum(e.bit_length for e in entries) + displaced[0].bit_length <= pdo_codec.MAX_PDO_BITS:
+        entries.append(displaced.pop(0))
+    if not entries:
+        return None
+    if asked is not None:
+        return PdoConfig(asked.cob_id, PdoMapping(tuple(entries)), asked.transmission_type, asked.enabled)
+    return PdoConfig(FunctionCode.TPDO1 + 0x100 * k + node_id, PdoMapping(tuple(entries)))
+
+
+def _check_carried(sdo: SdoClient, used: NodePdos, binding: DriveBinding | None, refusals: list[str]) -> None:
     """``BringUpError`` unless the PDOs in force carry every signal the node's profile needs."""
     by_key = binding.by_key if binding is not None else {s.key: s for s in signal_table.SIGNALS}
     needed = binding.needed if binding is not None else tuple(s.name for s in signal_table.SIGNALS if s.needed)
@@ -288,14 +349,11 @@ def _check_carried(sdo: SdoClient, asked: NodePdos, used: NodePdos, binding: Dri
     if not missing:
         return
     sig = binding.by_name if binding is not None else signal_table.BY_NAME
-    would = ", ".join(f"{x} ({sig[x].index:#06x}:{sig[x].sub:02X}, {sig[x].bits} bits)" for x in missing)
-    fixed = "; ".join(f"{kind}{k + 1} maps {_entries_text(p.mapping)}"
-                      for kind, ps in (("TPDO", used.tpdos), ("RPDO", used.rpdos)) for k, p in enumerate(ps)
-                      if k >= len(asked.tpdos if kind == "TPDO" else asked.rpdos)
-                      or p.mapping != (asked.tpdos if kind == "TPDO" else asked.rpdos)[k].mapping)
-    raise BringUpError(f"{_drive(sdo, binding)}: its PDO mappings are fixed ({fixed}) and do not carry {missing}; "
-                       f"a PDO that would fit maps {would}: map them in a PDO the drive lets change "
-                       f"(bus.pdo.nodes), or use a profile whose PDOs are the drive's own")
+    would = ", ".join(f"{x} (0x{sig[x].index:04X}:{sig[x].sub:02X}, {sig[x].bits} bits)" for x in missing)
+    raise BringUpError(f"{_drive(sdo, binding)}: {'; '.join(refusals)}: the PDOs in force do not carry {missing} "
+                       f"and no other PDO of the drive took them; a PDO that would fit maps {would}: free a PDO "
+                       f"the drive lets change (fewer signals in bus.pdo.nodes), or use a profile whose PDOs are "
+                       f"the drive's own")
 
 
 def torque_limit_permille(limit_nm: float, rated_mnm: int) -> int | None:
@@ -377,7 +435,8 @@ def bring_up(
     for n, sdo in sdos.items():
         vendor, product = config.identity_for(n)
         check_identity(sdo, vendor, product)
-        in_force = configure_pdos(sdo, layout_nodes[n], (bindings or {}).get(n), report)
+        in_force = configure_pdos(sdo, layout_nodes[n], (bindings or {}).get(n), report,
+                                  budget=(config.rate_hz, config.bitrate_bit_per_s))
         if in_force != layout_nodes[n]:
             report.pdos[n] = in_force
         configure_drive(sdo, config)

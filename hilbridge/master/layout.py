@@ -122,6 +122,27 @@ def _signal(key: tuple[int, int], cob: int, binding: DriveBinding | None = None)
     return s
 
 
+def _skip_unknown(m: pdo.PdoMapping, b: DriveBinding, cob: int) -> pdo.PdoMapping:
+    """The TPDO mapping as the master decodes it: an object no signal of the profile is in (a fixed
+    mapping's extras, e.g. 0x6077 beside the needed ones) becomes dummies of its width, skipped."""
+    if all(e.key in b.by_key for e in m.objects):
+        return m
+    entries: list[pdo.MapEntry] = []
+    for e in m.entries:
+        if e.is_dummy or e.key in b.by_key:
+            entries.append(e)
+            continue
+        if e.bit_length % 8:
+            raise ProtocolError(f"PDO 0x{cob:03X} maps 0x{e.index:04X}:{e.sub:02X} of {e.bit_length} bits, no signal "
+                                f"of drive profile {b.profile.name}: the master cannot skip a field not of whole bytes")
+        left = e.bit_length
+        for width, index in ((32, 0x0007), (16, 0x0006), (8, 0x0005)):
+            while left >= width:
+                entries.append(pdo.dummy(index))
+                left -= width
+    return pdo.PdoMapping(tuple(entries))
+
+
 def _resolution(s: CyclicSignal, node: int, rated: Mapping[tuple[int, tuple[int, int]], float] | None,
                 binding: DriveBinding | None = None) -> float | None:
     if s.integer:
@@ -171,6 +192,10 @@ def make_layout(node_ids: Sequence[int], nodes: Mapping[int, NodePdos] | None = 
     carried_by: list[set[str]] = [set() for _ in ids]
     for cob, (j, m) in tpdo.items():
         b = bind.get(ids[j])
+        if b is not None:
+            m = _skip_unknown(m, b, cob)
+            if not m.objects:
+                continue  # nothing for the master in it (bring-up disables such a TPDO)
         sigs = [_signal(e.key, cob, b) for e in m.objects]
         wrong = [s.name for s in sigs if s.direction is not signal_table.Direction.DRIVE_TO_MASTER]
         if wrong:

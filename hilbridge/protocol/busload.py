@@ -144,6 +144,43 @@ def budget_for_layout(node_pdos: Mapping[int, NodePdos], rate_hz: float, bitrate
     return budget(layout_frames(node_pdos, sync=sync), rate_hz, bitrate)
 
 
+@dataclass(frozen=True, slots=True)
+class NodeShare:
+    """One node's part of the cyclic frames: its TPDOs, and its share of each RPDO it is in (a
+    shared RPDO split evenly among the nodes sharing it; SYNC belongs to no node)."""
+
+    node_id: int
+    frames: int
+    bits_per_cycle: float
+    load: float
+
+
+def per_node(node_pdos: Mapping[int, NodePdos], rate_hz: float, bitrate: float) -> dict[int, NodeShare]:
+    """Each node's share of the budget of the layout in force (:func:`budget_for_layout`, no SYNC)."""
+    b = budget_for_layout(node_pdos, rate_hz, bitrate, sync=False)
+    out = {}
+    for n, cfg in sorted(node_pdos.items()):
+        tp = {p.cob_id for p in cfg.tpdos if p.enabled}
+        rp = {p.cob_id for p in cfg.rpdos if p.enabled}
+        bits, frames = 0.0, 0
+        for r in b.rows:
+            if r.frame.cob_id in tp:
+                bits += r.bits_per_cycle
+                frames += 1
+            elif r.frame.cob_id in rp:
+                sharers = sum(1 for c in node_pdos.values() if any(q.enabled and q.cob_id == r.frame.cob_id for q in c.rpdos))
+                bits += r.bits_per_cycle / sharers
+                frames += 1
+        out[n] = NodeShare(n, frames, bits, bits * rate_hz / bitrate)
+    return out
+
+
+def format_per_node(shares: Mapping[int, NodeShare]) -> str:
+    """One line per node: its frames, bits per cycle and share of the bus."""
+    return "\n".join(f"node {s.node_id:<3} {s.frames} frames {s.bits_per_cycle:>7.1f} bits/cycle {100 * s.load:>6.2f}%"
+                     for s in shares.values())
+
+
 def lean_layout(node_pdos: Mapping[int, NodePdos]) -> dict[int, NodePdos]:
     """The same nodes mapping only the signals the controller needs, packed into as few TPDOs as fit."""
     needed = [s for s in signal_table.MEASURED if s.needed]
@@ -201,7 +238,10 @@ def suggest(
             if budget(default_frames(per_bus), rate_hz, bitrate).fits(limit):
                 buses = k
                 break
-    lean = budget_for_layout(lean_layout(node_pdos), rate_hz, bitrate).load if node_pdos else None
+    # the lean layout is the signal table's drive's: not for a layout of other objects (a drive profile)
+    ours = node_pdos is not None and all(e.key in signal_table.BY_KEY for c in node_pdos.values()
+                                         for q in c.tpdos + c.rpdos for e in q.mapping.objects)
+    lean = budget_for_layout(lean_layout(node_pdos), rate_hz, bitrate).load if node_pdos and ours else None
     if lean is not None and lean >= b.load - 1e-12:
         lean = None  # the layout maps nothing the controller could do without
     return Suggestions(max_rate, fd_load(layout, rate_hz, bitrate, fd_data_bitrate), fd_data_bitrate, buses, lean)
@@ -268,6 +308,7 @@ def main(argv: Sequence[str] | None = None, *, load_layout: LayoutLoader | None 
     n_joints = len(nodes)
     b = budget(layout, args.rate_hz, args.bitrate)
     print(format_budget(b))
+    print(format_per_node(per_node(nodes, args.rate_hz, args.bitrate)))
     if b.fits(args.limit):
         print(f"fits: {100 * b.load:.1f}% <= {100 * args.limit:.0f}%")
         return 0
@@ -279,7 +320,8 @@ def main(argv: Sequence[str] | None = None, *, load_layout: LayoutLoader | None 
 
 
 __all__ = [
-    "BudgetRow", "BusBudget", "FrameSpec", "Suggestions", "budget", "budget_for_layout",
+    "BudgetRow", "BusBudget", "FrameSpec", "NodeShare", "Suggestions", "budget", "budget_for_layout",
+    "format_per_node", "per_node",
     "classic_frame_bits", "default_frames", "layout_frames", "lean_layout", "fd_frame_time_s", "fd_load", "format_budget",
     "main", "suggest",
 ]

@@ -433,6 +433,12 @@ def layout(node_ids: Sequence[int], tpdos: Mapping[int, Sequence[Sequence[str]]]
         names = tpdos.get(n, DEFAULT_TPDO_SIGNALS if b is None else b.profile.tpdos)
         if len(names) > len(_TPDO_COBS):
             raise ProtocolError(f"node {n}: {len(names)} TPDOs, a drive has at most {len(_TPDO_COBS)}")
+        offered = len(_TPDO_COBS) if b is None else sum(1 for i in range(len(_TPDO_COBS)) if 0x1800 + i in b.dictionary.indices)
+        if len(names) > offered:
+            bits = sum(b.get(x).bits for p in names for x in p) if b is not None else 0
+            raise ProtocolError(f"node {n}: {len(names)} TPDOs ({bits} bits of signals), its drive has {offered} "
+                                f"(EDS {b.eds.name if b is not None else ''}): map fewer signals or pack them "
+                                f"(at most 64 bits a PDO); 'hilbridge busload --config FILE' gives the budget")
         tp = tuple(PdoConfig(_TPDO_COBS[i] + n, _named_tpdo(n, i, p, b)) for i, p in enumerate(names))
         flat = [x for pdo in names for x in pdo]
         twice = sorted({x for x in flat if flat.count(x) > 1})

@@ -5,13 +5,27 @@ from __future__ import annotations
 
 import pytest
 
-from hilbridge.errors import BringUpError
+from hilbridge.errors import BringUpError, ProtocolError
 from hilbridge.master.bringup import BringUpReport, configure_pdos
 from hilbridge.protocol import pdo, profile
-from tests.master.test_bringup_scripted import read, read_abort, with_sdo, write
+from hilbridge.master.network import Network
+from hilbridge.master.sdo_client import SdoClient
+from tests.master.scripted import ScriptedBus
+from tests.master.test_bringup_scripted import read, write
 
 NODE = 1
 B = profile.binding("generic_cia402", NODE)
+
+
+def with_sdo(script, fn, dictionary=B.dictionary):
+    """``fn(sdo)`` against the scripted drive, the SDO client typed by the drive's own EDS."""
+    with ScriptedBus(script) as bus, Network(bus) as net:
+        sdo = SdoClient(net, NODE, timeout_s=0.3, dictionary=dictionary)
+        try:
+            return fn(sdo)
+        finally:
+            sdo.close()
+            bus.assert_done()
 ASKED = pdo.layout((NODE,), bindings={NODE: B})[NODE]
 TP1, TP2 = [0x60640020, 0x60410010], [0x60E40120]  # the profile's TPDOs
 RP1_ASKED, RP1_DRIVE = [0x60710010, 0x60400010], [0x60400010, 0x60710010]
@@ -79,19 +93,53 @@ def test_refused_rpdo_mapping_uses_the_drives_own(code, at_sub):
     assert f"abort 0x{code:08X}" in report.kept_mappings[NODE][0] and "[0x6040:00, 0x6071:00] is used" in report.kept_mappings[NODE][0]
 
 
-def test_refused_mapping_without_the_signals_stops_naming_drive_object_and_fit():
-    # TPDO2 refuses the remap and keeps torque actual + velocity: no link position anywhere
-    script = read_map(0x1A00, TP1) + comm_only(0x1800, 0x181)
-    script += read_map(0x1A01, [0x60770010, 0x606C0020])
-    script += write(NODE, 0x1801, 1, 0xC0000281, 4) + write(NODE, 0x1801, 2, 1, 1) + abort(0x1A01, 0, 0x06010002)(0, 1)
-    script += comm_only(0x1801, 0x281) + disable_rest(0x1800, 2)
+def tpdo2_refused():
+    """TPDO1 right already; TPDO2 refuses the remap and keeps torque actual + velocity."""
+    s = read_map(0x1A00, TP1) + comm_only(0x1800, 0x181)
+    s += read_map(0x1A01, [0x60770010, 0x606C0020])
+    # it maps nothing the profile has: disabled (it would only load the bus); it is disabled already
+    return s + write(NODE, 0x1801, 1, 0xC0000281, 4) + write(NODE, 0x1801, 2, 1, 1) + abort(0x1A01, 0, 0x06010002)(0, 1) \
+        + read(NODE, 0x1801, 1, 0xC0000281, 4)
+
+
+def test_displaced_signal_moves_to_a_spare_tpdo():
+    script = tpdo2_refused()
+    script += read_map(0x1A02, []) + full(0x1802, 0x1A02, 0x381, TP2)  # link position in TPDO3 instead
+    script += disable_rest(0x1800, 3)
     script += read_map(0x1600, RP1_ASKED) + comm_only(0x1400, 0x201) + disable_rest(0x1400, 1)
+    report = BringUpReport()
+    used = with_sdo(script, lambda s: configure_pdos(s, ASKED, B, report))
+    assert [(p.cob_id, [e.to_raw() for e in p.mapping.entries]) for p in used.tpdos] == [(0x181, TP1), (0x381, TP2)]
+    line = report.kept_mappings[NODE][0]
+    assert "TPDO2 0x1A01: the drive refused [0x60E4:01] (abort 0x06010002)" in line
+    assert "its own [0x6077:00, 0x606C:00] it maps no signal of the profile and is disabled" in line
+    assert "[0x60E4:01] go in a later TPDO" in line
+    from hilbridge.master.layout import make_layout
+    layout = make_layout((NODE,), {NODE: used}, bindings={NODE: B})
+    assert set(layout.tpdo_cobs) == {0x181, 0x381}
+
+
+def test_refused_mapping_without_the_signals_stops_naming_drive_object_and_fit(tmp_path):
+    b = small_drive(tmp_path)  # two TPDOs only: no spare one for the link position
+    script = tpdo2_refused() + read_map(0x1600, RP1_ASKED) + comm_only(0x1400, 0x201) + disable_rest(0x1400, 1)
     with pytest.raises(BringUpError) as info:
-        with_sdo(script, lambda s: configure_pdos(s, ASKED, B, BringUpReport()))
+        with_sdo(script, lambda s: configure_pdos(s, ASKED, b, BringUpReport()), dictionary=b.dictionary)
     text = str(info.value)
-    assert "node 1 (generic_cia402, EDS generic_cia402.eds)" in text
-    assert "TPDO2 maps [0x6077:00, 0x606C:00]" in text and "do not carry ['link_position_rad']" in text
-    assert "would fit maps link_position_rad (0x60e4:01, 32 bits)" in text
+    assert "node 1 (generic_cia402, EDS small.eds)" in text
+    assert "do not carry ['link_position_rad']" in text
+    assert "TPDO2 0x1A01 refused [0x60E4:01] (abort 0x06010002) and maps [0x6077:00, 0x606C:00]" in text
+    assert "would fit maps link_position_rad (0x60E4:01, 32 bits)" in text
+
+
+def small_drive(tmp_path):
+    """The generic drive with two TPDOs only (0x1802/0x1803, 0x1A02/0x1A03 taken out of its EDS)."""
+    import re
+    eds = (profile.PROFILE_DIR.parent / "eds" / "generic_cia402.eds").read_text()
+    for idx in ("1802", "1803", "1A02", "1A03"):
+        eds = re.sub(rf"(?ms)^\[{idx}(sub\d)?\]\n.*?(?=^\[)", "", eds)
+    small = tmp_path / "small.eds"
+    small.write_text(eds)
+    return profile.bind(profile.load_profile("generic_cia402"), NODE, small)
 
 
 def test_other_aborts_still_fail_the_bring_up():
@@ -102,21 +150,28 @@ def test_other_aborts_still_fail_the_bring_up():
 
 
 def test_more_pdos_than_the_drive_has_is_named_with_the_budget(tmp_path):
-    eds = (profile.PROFILE_DIR.parent / "eds" / "generic_cia402.eds").read_text()
-    # the same drive with two TPDOs only
-    import re
-    for idx in ("1802", "1803", "1A02", "1A03"):
-        eds = re.sub(rf"(?ms)^\[{idx}(sub\d)?\]\n.*?(?=^\[)", "", eds)
-    small = tmp_path / "small.eds"
-    small.write_text(eds)
-    b = profile.bind(profile.load_profile("generic_cia402"), NODE, small)
-    three = pdo.layout((NODE,), {NODE: [["motor_position_rad"], ["statusword"], ["link_position_rad"]]}, bindings={NODE: b})[NODE]
-    from hilbridge.master.network import Network
-    from hilbridge.master.sdo_client import SdoClient
-    from tests.master.scripted import ScriptedBus
+    b = small_drive(tmp_path)
+    asked = {NODE: [["motor_position_rad"], ["statusword"], ["link_position_rad"]]}
+    # the config check on load already says so (the layout against the node's EDS) ...
+    with pytest.raises(ProtocolError, match=r"node 1: 3 TPDOs \(80 bits of signals\), its drive has 2 \(EDS small.eds\)"):
+        pdo.layout((NODE,), asked, bindings={NODE: b})
+    # ... and bring-up, for a layout made for another EDS of the drive, with the node's bus budget
+    three = pdo.layout((NODE,), asked, bindings={NODE: B})[NODE]
     with ScriptedBus([]) as bus, Network(bus) as net:
         sdo = SdoClient(net, NODE, timeout_s=0.1, dictionary=b.dictionary)
         with pytest.raises(BringUpError, match=r"asks for 3 TPDOs \(80 bits of signals\), the drive has 2 "
-                                               r"\(0x1800..0x1801 in its EDS\).*hilbridge busload"):
-            configure_pdos(sdo, three, b)
+                                               r"\(0x1800..0x1801 in its EDS\); as asked the node's PDOs take 4 frames, "
+                                               r"360 bits a cycle, 36.0 % of the 1000000 bit/s bus at 1000 Hz.*hilbridge busload"):
+            # 95 + 75 + 95 bits of TPDOs (4, 2, 4 bytes) and 95 of the RPDO, worst case (busload)
+            configure_pdos(sdo, three, b, budget=(1000.0, 1e6))
         sdo.close()
+
+
+def test_refused_rpdo_with_an_object_of_no_signal_stops():
+    drive = [0x60400010, 0x60600008, 0x60710010]  # controlword, modes of operation, target torque
+    script = tpdos_ok() + read_map(0x1600, drive) + refused_rpdo(0x06010002, 0)
+    with pytest.raises(BringUpError) as info:
+        with_sdo(script, lambda s: configure_pdos(s, ASKED, B, BringUpReport()))
+    text = str(info.value)
+    assert "node 1 (generic_cia402, EDS generic_cia402.eds): RPDO1 0x1600 refused [0x6071:00, 0x6040:00]" in text
+    assert "[0x6060:00] carry no signal of the profile, the master cannot command them" in text

@@ -58,6 +58,8 @@ def test_experiment_in_lockstep_through_the_generic_drives(cfg, tmp_path, capfd)
     err = capfd.readouterr().err
     assert "RPDO1 0x1600: the drive refused [0x6071:00, 0x6040:00] (abort 0x06010002)" in err
     assert "loses its torque feedback" in err
+    # the budget of the PDOs in force (the drive's RPDO1, not the asked one), per node
+    assert "the PDOs in force need 66.5 % of a 1000000 bit/s bus at 1000 Hz (limit 70 %; per node: node 1 30.5 %; node 2 30.5 %)" in err
     direct = run_experiment(cfg, tmp_path / "direct", periods=2, laws=LAWS, factory_maker=direct_link_factory,
                             figures=False)
     b = np.asarray(bus["runs"]["nonadaptive"]["rms_s_per_period"])

@@ -185,3 +185,20 @@ def test_scale_read_from_the_drive_changes_the_codec():
     assert layout.rated_objects()[1] == b[1].scale_objects()
     enc = encode_rpdos(layout, [1.0], [0x0F])
     assert enc.frames[0x201][:2] == (10).to_bytes(2, "little", signed=True)  # 1 N m = 10 per mille of 100 N m
+
+
+def test_fixed_tpdo_extras_are_skipped_by_the_master():
+    """A TPDO the drive keeps with an object of no profile signal (0x6077 beside 0x60E4:01): decoded, skipped."""
+    b = {1: profile.binding("generic_cia402", 1)}
+    nodes = pdo.layout((1,), bindings=b)
+    kept = pdo.PdoConfig(0x281, pdo.PdoMapping((pdo.MapEntry(0x6077, 0, 16, True), pdo.MapEntry(0x60E4, 1, 32, True))))
+    layout = make_layout((1,), {1: dataclasses.replace(nodes[1], tpdos=(nodes[1].tpdos[0], kept))}, bindings=b)
+    frames = {0x181: (1000).to_bytes(4, "little") + (0x27).to_bytes(2, "little"),
+              0x281: (-5).to_bytes(2, "little", signed=True) + (2**18).to_bytes(4, "little")}
+    meas = decode_tpdos(layout, frames).measurements
+    assert meas.link_position_rad[0] == 2**18 * 2 * math.pi / 2**20  # a quarter turn, after the skipped 16 bits
+    assert meas.statusword[0] == 0x27
+    # an RPDO with such an object is refused: the master would have to invent its value
+    bad = pdo.PdoConfig(0x201, pdo.PdoMapping((pdo.MapEntry(0x6060, 0, 8, True),) + nodes[1].rpdos[0].mapping.entries))
+    with pytest.raises(ProtocolError, match=r"0x201 maps 0x6060:00, which is not a signal of drive profile generic_cia402"):
+        make_layout((1,), {1: dataclasses.replace(nodes[1], rpdos=(bad,))}, bindings=b)
