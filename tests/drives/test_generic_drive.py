@@ -67,3 +67,32 @@ def test_experiment_in_lockstep_through_the_generic_drives(cfg, tmp_path, capfd)
     assert np.isfinite(b).all() and b.max() < 5.0  # it tracks (bounded), with the estimated torque
     # the drive's quantisation (0.176 N m per count of 0x6071, increments) is all that differs
     np.testing.assert_allclose(b, d, rtol=0.05)
+
+
+def test_bring_up_with_slower_sdo_answers(cfg):
+    """Every frame of the generic drives 10 ms late (SDO answers included; the master waits
+    0.5 s): bring-up still configures them (fixed RPDO1 kept) and the cycles exchange."""
+    import can
+
+    from firmware_sim.drive import DriveHost
+    from firmware_sim.physics import build_plant
+    from hilbridge.busrun import master_config
+    from hilbridge.master import Master
+
+    channel = "t-generic-slow"
+    with can.Bus(interface="virtual", channel=channel) as drive_bus, can.Bus(interface="virtual", channel=channel) as bus:
+        with DriveHost(drive_bus, build_plant(cfg), cfg.node_ids, cfg.control.period_s,
+                       profiles=cfg.drive_bindings()) as host:
+            for n in cfg.node_ids:
+                host.faults.delay(n, 0.01)
+            with Master(bus, master_config(cfg)) as m:
+                report = m.bring_up()
+                assert report.enabled == set(cfg.node_ids) and set(report.pdos) == set(cfg.node_ids)
+                assert host.faults.counters.delayed > 100
+                for n in cfg.node_ids:
+                    host.faults.delay(n, None)
+                m.exchange(None)
+                for _ in range(20):
+                    m.send_commands(np.array([1.0, -1.0]))
+                    meas = m.sync_and_collect().measurements
+                assert np.isfinite(meas.link_position_rad).all() and (meas.statusword & 0x6F == 0x27).all()
