@@ -124,7 +124,7 @@ def _run(args: argparse.Namespace, wrap_bus: Callable[[can.BusABC], can.BusABC] 
         # tick_s: heartbeats and timeouts are checked every 10 ms (their times are >= 100 ms); a finer
         # tick only costs context switches, which are expensive under User-Mode Linux
         host = host_cls(bus, plant, cfg.node_ids, cfg.control.period_s, clock=clock, tick_s=0.01,
-                        reset_plant=lambda: plant.reset_at_rest(start))
+                        reset_plant=lambda: plant.reset_at_rest(start), profiles=cfg.drive_bindings())
         with tel as telemetry, host:
             if telemetry is not None and telemetry.rec is not None:
                 host.recorder = telemetry.recorder

@@ -65,3 +65,43 @@ def test_mapping_only_in_pre_operational():
     with pytest.raises(SdoAbortError) as info:  # and the fixed TPDO1 refuses in any state
         node.store.write(0x1A00, 0, bytes([0]))
     assert info.value.code == 0x06010002
+
+
+def test_firmware_sim_runs_the_configs_profile(monkeypatch):
+    """``firmware-sim --config lwr2_generic.yaml`` runs generic drives: node 1 answers 0x1018:02 with
+    the generic EDS's product code and has no 0x2020."""
+    import threading
+
+    import can
+
+    from firmware_sim import cli
+
+    import signal
+    handlers = {}  # its handlers are installed for a main thread; here the test calls them
+    monkeypatch.setattr(signal, "signal", lambda signum, handler: handlers.setdefault(signum, handler))
+    channel = "t-fwsim-generic"
+    with can.Bus(interface="virtual", channel=channel) as bus:
+        t = threading.Thread(target=cli.main, args=(["--config", "configs/lwr2_generic.yaml", "--duration-s", "20",
+                                                     "--status-s", "0", "--interface", "virtual",
+                                                     "--channel", channel],), daemon=True)
+        t.start()
+
+        def ask(index, sub):
+            import time
+            deadline = time.monotonic() + 30  # until the drives are up (the config, the model, the plant first)
+            while time.monotonic() < deadline:
+                bus.send(can.Message(arbitration_id=0x601, data=bytes([0x40, index & 0xFF, index >> 8, sub, 0, 0, 0, 0]),
+                                     is_extended_id=False))
+                msg = bus.recv(0.02)
+                while msg is not None and (msg.arbitration_id != 0x581 or msg.data[1:4] != bytes([index & 0xFF, index >> 8, sub])):
+                    msg = bus.recv(0.02)
+                if msg is not None:
+                    return bytes(msg.data)
+            raise AssertionError("no SDO answer from node 1")
+
+        answer = ask(0x1018, 2)
+        assert answer[0] == 0x43 and int.from_bytes(answer[4:], "little") == 0x402
+        assert ask(0x2020, 0)[0] == 0x80  # abort: no such object on this drive
+        handlers[signal.SIGTERM](signal.SIGTERM, None)  # as a SIGTERM: the drives stop, the bus closes
+        t.join(10)
+        assert not t.is_alive()
