@@ -4,6 +4,7 @@ mappings and each refusal abort (0x06010002, 0x06040041, 0x06040042), and a driv
 from __future__ import annotations
 
 import pytest
+import yaml
 
 from hilbridge.errors import BringUpError, ProtocolError
 from hilbridge.master.bringup import BringUpReport, configure_pdos
@@ -14,7 +15,17 @@ from tests.master.scripted import ScriptedBus
 from tests.master.test_bringup_scripted import read, write
 
 NODE = 1
-B = profile.binding("generic_cia402", NODE)
+VARIANT = "generic_torque_first"
+
+
+def variant_profile() -> profile.DriveProfile:
+    """The generic drive's profile asking RPDO1 in the other order than the drive's fixed one."""
+    d = yaml.safe_load((profile.PROFILE_DIR / "generic_cia402.yaml").read_text())
+    d["name"], d["rpdo"] = VARIANT, ["motor_torque_nm", "controlword"]
+    return profile.parse_profile(d, source="variant.yaml", base=profile.PROFILE_DIR)
+
+
+B = profile.bind(variant_profile(), NODE)
 
 
 def with_sdo(script, fn, dictionary=B.dictionary):
@@ -125,7 +136,7 @@ def test_refused_mapping_without_the_signals_stops_naming_drive_object_and_fit(t
     with pytest.raises(BringUpError) as info:
         with_sdo(script, lambda s: configure_pdos(s, ASKED, b, BringUpReport()), dictionary=b.dictionary)
     text = str(info.value)
-    assert "node 1 (generic_cia402, EDS small.eds)" in text
+    assert f"node 1 ({VARIANT}, EDS small.eds)" in text
     assert "do not carry ['link_position_rad']" in text
     assert "TPDO2 0x1A01 refused [0x60E4:01] (abort 0x06010002) and maps [0x6077:00, 0x606C:00]" in text
     assert "would fit maps link_position_rad (0x60E4:01, 32 bits)" in text
@@ -139,7 +150,7 @@ def small_drive(tmp_path):
         eds = re.sub(rf"(?ms)^\[{idx}(sub\d)?\]\n.*?(?=^\[)", "", eds)
     small = tmp_path / "small.eds"
     small.write_text(eds)
-    return profile.bind(profile.load_profile("generic_cia402"), NODE, small)
+    return profile.bind(variant_profile(), NODE, small)
 
 
 def test_other_aborts_still_fail_the_bring_up():
@@ -173,5 +184,5 @@ def test_refused_rpdo_with_an_object_of_no_signal_stops():
     with pytest.raises(BringUpError) as info:
         with_sdo(script, lambda s: configure_pdos(s, ASKED, B, BringUpReport()))
     text = str(info.value)
-    assert "node 1 (generic_cia402, EDS generic_cia402.eds): RPDO1 0x1600 refused [0x6071:00, 0x6040:00]" in text
+    assert f"node 1 ({VARIANT}, EDS generic_cia402.eds): RPDO1 0x1600 refused [0x6071:00, 0x6040:00]" in text
     assert "[0x6060:00] carry no signal of the profile, the master cannot command them" in text

@@ -5,7 +5,10 @@ sensor the controller estimates tau and says so."""
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import io
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -56,10 +59,8 @@ def test_experiment_in_lockstep_through_the_generic_drives(cfg, tmp_path, capfd)
                          maker_kwargs={"interface": "virtual", "channel": "t-generic", "out_dir": out,
                                        "embedded": True})
     err = capfd.readouterr().err
-    assert "RPDO1 0x1600: the drive refused [0x6071:00, 0x6040:00] (abort 0x06010002)" in err
     assert "loses its torque feedback" in err
-    # the budget of the PDOs in force (the drive's RPDO1, not the asked one), per node
-    assert "the PDOs in force need 66.5 % of a 1000000 bit/s bus at 1000 Hz (limit 70 %; per node: node 1 30.5 %; node 2 30.5 %)" in err
+    assert "refused" not in err  # the profile asks the fixed PDOs as they are
     direct = run_experiment(cfg, tmp_path / "direct", periods=2, laws=LAWS, factory_maker=direct_link_factory,
                             figures=False)
     b = np.asarray(bus["runs"]["nonadaptive"]["rms_s_per_period"])
@@ -69,16 +70,35 @@ def test_experiment_in_lockstep_through_the_generic_drives(cfg, tmp_path, capfd)
     np.testing.assert_allclose(b, d, rtol=0.05)
 
 
-def test_bring_up_with_slower_sdo_answers(cfg):
+def variant_config(tmp_path):
+    """lwr2_generic.yaml with a profile that asks RPDO1 in the other order than the drive's fixed one."""
+    import yaml
+
+    from hilbridge.protocol.profile import PROFILE_DIR
+    d = yaml.safe_load((PROFILE_DIR / "generic_cia402.yaml").read_text())
+    d["name"], d["rpdo"], d["eds"] = "torque_first", ["motor_torque_nm", "controlword"], str(PROFILE_DIR / d["eds"])
+    (tmp_path / "torque_first.yaml").write_text(yaml.safe_dump(d))
+    c = yaml.safe_load(Path("configs/lwr2_generic.yaml").read_text())
+    c["bus"]["drive_profile"] = "torque_first.yaml"  # relative to the config file
+    if "urdf" in c["robot"]:
+        c["robot"]["urdf"] = str((Path("configs") / c["robot"]["urdf"]).resolve())
+    (tmp_path / "c.yaml").write_text(yaml.safe_dump(c))
+    return load_config(tmp_path / "c.yaml")
+
+
+def test_kept_mapping_with_slower_sdo_answers(tmp_path):
     """Every frame of the generic drives 10 ms late (SDO answers included; the master waits
-    0.5 s): bring-up still configures them (fixed RPDO1 kept) and the cycles exchange."""
+    0.5 s), and a profile that asks RPDO1 the other way round: bring-up keeps the drive's fixed
+    RPDO1 (abort 0x06010002), the master encodes in the drive's order, and the drives apply the
+    torques asked (per mille of 0x6076), with the bus budget of the PDOs in force."""
     import can
 
     from firmware_sim.drive import DriveHost
     from firmware_sim.physics import build_plant
-    from hilbridge.busrun import master_config
+    from hilbridge.busrun import _check_layout_in_force, master_config
     from hilbridge.master import Master
 
+    cfg = variant_config(tmp_path)
     channel = "t-generic-slow"
     with can.Bus(interface="virtual", channel=channel) as drive_bus, can.Bus(interface="virtual", channel=channel) as bus:
         with DriveHost(drive_bus, build_plant(cfg), cfg.node_ids, cfg.control.period_s,
@@ -90,9 +110,19 @@ def test_bring_up_with_slower_sdo_answers(cfg):
                 assert report.enabled == set(cfg.node_ids) and set(report.pdos) == set(cfg.node_ids)
                 assert host.faults.counters.delayed > 100
                 for n in cfg.node_ids:
+                    assert report.kept_mappings[n] == [
+                        "RPDO1 0x1600: the drive refused [0x6071:00, 0x6040:00] (abort 0x06010002); "
+                        "its own [0x6040:00, 0x6071:00] is used"]
                     host.faults.delay(n, None)
                 m.exchange(None)
-                for _ in range(20):
-                    m.send_commands(np.array([1.0, -1.0]))
+                for _ in range(5):
+                    m.send_commands(np.array([10.0, -5.0]))
                     meas = m.sync_and_collect().measurements
                 assert np.isfinite(meas.link_position_rad).all() and (meas.statusword & 0x6F == 0x27).all()
+                # 57 and -28 per mille of 176 N m (round(10 / 0.176), round(-5 / 0.176))
+                assert [host.nodes[n].applied_torque_nm for n in cfg.node_ids] == pytest.approx([57 * 0.176, -28 * 0.176])
+                err = io.StringIO()
+                with contextlib.redirect_stderr(err):
+                    _check_layout_in_force(cfg, "baseline", m, "virtual")
+                assert ("the PDOs in force need 66.5 % of a 1000000 bit/s bus at 1000 Hz (limit 70 %; "
+                        "per node: node 1 30.5 %; node 2 30.5 %)") in err.getvalue()

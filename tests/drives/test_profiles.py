@@ -167,15 +167,16 @@ def test_generic_scaling_round_trips_byte_exact():
     (codec,) = [p.codec for p in layout.tpdos if p.cob_id == 0x181]
     raw = codec.codec.unpack(tp1)
     assert codec.codec.pack(raw) == tp1
+    # the fixed RPDO1's order: 0x6040, then 0x6071
     enc = encode_rpdos(layout, [-22.528, 5.632], [0x000F, 0x0006])  # -128 and 32 per mille of 176 N m
-    assert enc.frames[0x201] == (-128).to_bytes(2, "little", signed=True) + (0x000F).to_bytes(2, "little")
-    assert enc.frames[0x202] == (32).to_bytes(2, "little", signed=True) + (0x0006).to_bytes(2, "little")
-    # the drive's own order of the fixed RPDO (0x6040 first) encodes as the drive wants it
-    fixed = dataclasses.replace(layout.nodes[1], rpdos=(pdo.PdoConfig(0x201, pdo.PdoMapping((
-        pdo.MapEntry(0x6040, 0, 16), pdo.MapEntry(0x6071, 0, 16, True)))),))
-    layout2 = make_layout((1, 2), {**layout.nodes, 1: fixed}, bindings=b)
+    assert enc.frames[0x201] == (0x000F).to_bytes(2, "little") + (-128).to_bytes(2, "little", signed=True)
+    assert enc.frames[0x202] == (0x0006).to_bytes(2, "little") + (32).to_bytes(2, "little", signed=True)
+    # another order (a mapping kept from another drive) encodes as that drive wants it
+    other = dataclasses.replace(layout.nodes[1], rpdos=(pdo.PdoConfig(0x201, pdo.PdoMapping((
+        pdo.MapEntry(0x6071, 0, 16, True), pdo.MapEntry(0x6040, 0, 16)))),))
+    layout2 = make_layout((1, 2), {**layout.nodes, 1: other}, bindings=b)
     enc2 = encode_rpdos(layout2, [-22.528, 5.632], [0x000F, 0x0006])
-    assert enc2.frames[0x201] == (0x000F).to_bytes(2, "little") + (-128).to_bytes(2, "little", signed=True)
+    assert enc2.frames[0x201] == (-128).to_bytes(2, "little", signed=True) + (0x000F).to_bytes(2, "little")
 
 
 def test_scale_read_from_the_drive_changes_the_codec():
@@ -184,7 +185,7 @@ def test_scale_read_from_the_drive_changes_the_codec():
     layout = make_layout((1,), bindings=b, rated=rated)
     assert layout.rated_objects()[1] == b[1].scale_objects()
     enc = encode_rpdos(layout, [1.0], [0x0F])
-    assert enc.frames[0x201][:2] == (10).to_bytes(2, "little", signed=True)  # 1 N m = 10 per mille of 100 N m
+    assert enc.frames[0x201][2:] == (10).to_bytes(2, "little", signed=True)  # 1 N m = 10 per mille of 100 N m
 
 
 def test_fixed_tpdo_extras_are_skipped_by_the_master():

@@ -25,4 +25,5 @@ signals:
 tpdos:
   - [motor_position_rad, statusword]
   - [link_position_rad]
-rpdo: [motor_torque_nm, controlword]
+# the order of the drive's fixed RPDO1 (0x1600: 0x6040, then 0x6071): asked as it is, nothing to refuse
+rpdo: [controlword, motor_torque_nm]
