@@ -9,7 +9,7 @@ change, as :class:`rerun.StateChange`.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 
 import numpy as np
 import rerun as rr
@@ -38,15 +38,19 @@ def log_series_names(rec: rr.RecordingStream, law: str, joint_names: Sequence[st
             rec.log(ent.bus(law, leaf), rr.SeriesLines(names=list(names)), static=True)
 
 
-def add_joints(block: Block, law: str, joint_names: Sequence[str], signals: Mapping[str, np.ndarray]) -> None:
+def add_joints(block: Block, law: str, joint_names: Sequence[str], signals: Mapping[str, np.ndarray], *,
+               between: Callable[[], None] | None = None) -> None:
     """Per joint the plots of :data:`entities.JOINT_SERIES` from ``signals`` (each (rows, n)); a
-    signal missing from ``signals`` is sent as NaN (e.g. tau_d of a log replayed without a law)."""
+    signal missing from ``signals`` is sent as NaN (e.g. tau_d of a log replayed without a law).
+    ``between``: called after each joint (the live telemetry lets go of the interpreter lock there)."""
     some = next(iter(signals.values()))
     nan = np.full(some.shape, np.nan)
     for j, name in enumerate(joint_names):
         for leaf, series in ent.JOINT_SERIES.items():
             values = np.stack([signals.get(s, nan)[:, j] for s in series], axis=1)
             block.scalars(ent.joint(law, name, leaf), values if values.shape[1] > 1 else values[:, 0])
+        if between is not None:
+            between()
 
 
 def add_adaptation(block: Block, law: str, params: Sequence[str], p_hat: np.ndarray, p_true: np.ndarray | None,

@@ -125,6 +125,9 @@ class RunTelemetry:
         self._thread = threading.Thread(target=self._loop, name=f"telemetry-{self.law}", daemon=True)
         self._thread.start()
 
+    #: rows of the kept step infos copied at a time (StepRows.fill is Python per row: a few µs each)
+    FILL_ROWS = 32
+
     #: the longest the end of a run waits for the thread's last flush (s): a viewer that stopped
     #: reading must not hold the command up (the thread is a daemon)
     STOP_TIMEOUT_S = 30.0
@@ -199,12 +202,13 @@ class RunTelemetry:
         srows = run.step_rows
         adapting = None
         if srows is not None:
-            srows.fill(a, b)
-            _yield()
+            for c in range(a, b, self.FILL_ROWS):  # in slices: the lock let go between them
+                srows.fill(c, min(c + self.FILL_ROWS, b))
+                _yield()
             signals.update(e=srows.q_error[rows], v_est=srows.v_est[rows], tau_d=srows.tau_d[rows],
                            torque=srows.torque_clamped[rows], desired=srows.desired_clamped[rows])
             adapting = srows.adapting[rows]
-        col.add_joints(block, self.law, self.joint_names, signals)
+        col.add_joints(block, self.law, self.joint_names, signals, between=_yield)
         if self.adaptive:
             col.add_adaptation(block, self.law, self._params, run.p_hat[rows], self._p_true, adapting)
         timing = self.master.cycle.timing if self.master is not None else None
