@@ -203,3 +203,17 @@ def test_fixed_tpdo_extras_are_skipped_by_the_master():
     bad = pdo.PdoConfig(0x201, pdo.PdoMapping((pdo.MapEntry(0x6060, 0, 8, True),) + nodes[1].rpdos[0].mapping.entries))
     with pytest.raises(ProtocolError, match=r"0x201 maps 0x6060:00, which is not a signal of drive profile generic_cia402"):
         make_layout((1,), {1: dataclasses.replace(nodes[1], rpdos=(bad,))}, bindings=b)
+
+
+def test_mixed_drives_share_no_rpdo(tmp_path):
+    """Node 1 ours, node 2 generic: the pair cannot share an RPDO (the generic EDS has no dummy
+    mapping), each gets its own; only joint 2's torque is estimated."""
+    cfg = load_config(config_with(tmp_path, drives=[{"node_id": 2, "profile": "generic_cia402"}],
+                                  pdo={"shared_rpdo": True}))
+    nodes = cfg.pdo_layout()
+    assert [(nodes[n].rpdos[0].cob_id, [e.index for e in nodes[n].rpdos[0].mapping.entries]) for n in (1, 2)] == [
+        (0x201, [0x2000, 0x6040]), (0x202, [0x6040, 0x6071])]
+    assert cfg.torque_sensors() == (True, False)
+    from hilbridge.control.laws import make_params
+    from hilbridge.model.robot import build_robot
+    assert make_params(cfg, build_robot(cfg), "nonadaptive").torque_sensor.tolist() == [True, False]
