@@ -105,6 +105,20 @@ class DriveRecorder:
                                 f"node {e.node_id} sent EMCY 0x{e.code:04X} ({name}), error register 0x{e.error_register:02X}"))
 
 
+def blueprint(joint_names: tuple[str, ...]) -> Any:
+    """The default layout: per joint its position, velocity and torque plots; the SYNC arrival,
+    the nodes' states and the events beside them."""
+    import rerun.blueprint as rrb
+
+    joints = [rrb.Vertical(*(rrb.TimeSeriesView(origin=f"{PREFIX}/plant/{j}/{leaf}", name=f"{j} {leaf}")
+                             for leaf in PLANT_SERIES), name=j) for j in joint_names]
+    side = rrb.Vertical(rrb.TimeSeriesView(origin=f"{PREFIX}/sync", name="SYNC interval µs"),
+                        rrb.StateTimelineView(origin=f"{PREFIX}/node", name="node states"),
+                        rrb.TextLogView(origin=f"{PREFIX}/events", name="events"), name="bus and nodes")
+    return rrb.Blueprint(rrb.Horizontal(side, *joints, column_shares=[1.0] + [1.5] * len(joints)),
+                         collapse_panels=True)
+
+
 def recording_host(base: type) -> type:
     """``base`` (a ``DriveHost`` class) with a :class:`DriveRecorder` fed at each SYNC and with
     every EMCY sent; ``recorder`` None: nothing is recorded."""
@@ -172,9 +186,9 @@ class DriveTelemetry:
             if self.mode == "save":
                 assert self.arg is not None
                 Path(self.arg).parent.mkdir(parents=True, exist_ok=True)
-                rec.save(self.arg)
+                rec.save(self.arg, default_blueprint=blueprint(self.joint_names))
             else:
-                rec.connect_grpc(url)
+                rec.connect_grpc(url, default_blueprint=blueprint(self.joint_names))
             for j in self.joint_names:
                 for leaf, names in PLANT_SERIES.items():
                     rec.log(f"{PREFIX}/plant/{j}/{leaf}", rr.SeriesLines(names=list(names)), static=True)
@@ -282,4 +296,4 @@ class DriveTelemetry:
                                           columns=rr.StateChange.columns(state=names))
 
 
-__all__ = ["DriveRecorder", "DriveTelemetry", "recording_host", "PREFIX", "PLANT_SERIES"]
+__all__ = ["DriveRecorder", "DriveTelemetry", "recording_host", "blueprint", "PREFIX", "PLANT_SERIES"]

@@ -54,6 +54,7 @@ def test_the_drive_side_records_every_sync_with_the_plant_and_the_node_states(tm
     err = capfd.readouterr().err
     assert f"telemetry: wrote {path} ({SYNCS} SYNCs)" in err, err
     rec = readback.read(path)
+    assert rec.blueprints == 1  # the drive side's default layout
     cfg = load_config()
     robot = build_robot(cfg)
     q0 = make_trajectory(cfg.trajectory, robot, source=cfg.source_path)(0.0)[0]
