@@ -21,7 +21,9 @@ from .conftest import RestPlant
 from .localnode_drive import LocalNodeRig
 
 NODE = 3
-SLACK_S = 0.04  # as for the emulator: the shared machine runs timers late
+#: how late (s, on top of 10 %) a timer may run: more than for the emulator (0.04 s): this drive
+#: runs beside the suite in the test's process, its heartbeat on python-can's periodic thread
+SLACK_S = 0.1
 
 _SDO = "canopen's SdoServer: "
 _PDO = "canopen's LocalNode stores any value written to 0x14xx-0x1Bxx; no CiA 301 mapping rules: "
