@@ -100,11 +100,13 @@ class CycleLayout:
         return len(self.node_ids)
 
     def rated_objects(self) -> dict[int, tuple[tuple[int, int], ...]]:
-        """Per node, the rated objects (e.g. 0x6075) its mapped signals are scaled by."""
+        """Per node, the scaling objects (e.g. 0x6075, 0x608F) its mapped signals are scaled by."""
         out: dict[int, tuple[tuple[int, int], ...]] = {}
         for n, cfg in self.nodes.items():
             if self.bindings is not None and n in self.bindings:
-                out[n] = self.bindings[n].scale_objects()
+                b = self.bindings[n]
+                names = {b.by_key[e.key].name for p in cfg.tpdos + cfg.rpdos for e in p.mapping.objects if e.key in b.by_key}
+                out[n] = tuple(sorted({k for x in names if x in b.scales for k in b.scales[x].objects}))
                 continue
             keys = {signal_table.BY_KEY[e.key].rated_by for p in cfg.tpdos + cfg.rpdos for e in p.mapping.objects
                     if e.key in signal_table.BY_KEY}

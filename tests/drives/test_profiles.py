@@ -183,7 +183,9 @@ def test_scale_read_from_the_drive_changes_the_codec():
     b = {1: profile.binding("generic_cia402", 1)}
     rated = {(1, (0x6076, 0)): 100000.0}  # the drive says 100 N m rated
     layout = make_layout((1,), bindings=b, rated=rated)
-    assert layout.rated_objects()[1] == b[1].scale_objects()
+    assert layout.rated_objects()[1] == b[1].scale_objects()  # every scaled signal of it is mapped
+    ours = make_layout((1,), bindings={1: profile.binding("ours", 1)})
+    assert ours.rated_objects() == {1: ()}  # 0x6075 scales the current, which is not mapped: not read
     enc = encode_rpdos(layout, [1.0], [0x0F])
     assert enc.frames[0x201][2:] == (10).to_bytes(2, "little", signed=True)  # 1 N m = 10 per mille of 100 N m
 
