@@ -57,7 +57,10 @@ _SIGNAL_KEYS = {"object", "factor", "times", "per"}
 
 
 def parse_key(text: object, where: str) -> Key:
-    """``"0x6064"`` or ``"0x608F:01"`` (sub in hex) -> (index, sub); ``ProtocolError`` naming ``where``."""
+    """``"0x6064"`` or ``"0x608F:01"`` (sub in hex) -> (index, sub); an integer (YAML reads an
+    unquoted 0x6064 as one) is the index, sub 0; ``ProtocolError`` naming ``where`` otherwise."""
+    if isinstance(text, int) and not isinstance(text, bool) and 0 <= text <= 0xFFFF:
+        return text, 0
     m = _KEY.match(str(text).strip()) if isinstance(text, str) else None
     if m is None:
         raise ProtocolError(f"{where}: {text!r} is not an object address like '0x6064' or '0x608F:01'")

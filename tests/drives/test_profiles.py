@@ -219,3 +219,12 @@ def test_mixed_drives_share_no_rpdo(tmp_path):
     from hilbridge.control.laws import make_params
     from hilbridge.model.robot import build_robot
     assert make_params(cfg, build_robot(cfg), "nonadaptive").torque_sensor.tolist() == [True, False]
+
+
+def test_unquoted_hex_index_is_sub_0():
+    d = yaml.safe_load(GENERIC.read_text().replace('{object: "0x6041"}', "{object: 0x6041}"))
+    assert d["signals"]["statusword"]["object"] == 0x6041  # YAML made it an integer
+    assert parse_profile(d, source="x.yaml").source("statusword").key == (0x6041, 0)
+    assert profile.parse_key("0x608F:01", "w") == (0x608F, 1)
+    with pytest.raises(ProtocolError, match="w: 70000 is not an object address"):
+        profile.parse_key(70000, "w")
