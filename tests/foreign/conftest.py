@@ -19,10 +19,14 @@ from .localnode_drive import FOREIGN_PRODUCT_CODE, LocalNodeRig, arm_plant_maker
 
 @pytest.fixture(scope="package")
 def short_cfg() -> HilConfig:
-    """The default config on a 2 s trajectory, and the foreign drive's identity (product code)."""
+    """The default config on a 2 s trajectory, the foreign drive's identity (product code), and
+    a lockstep TPDO deadline of 2 s instead of 0.5 s: the drives run in the master's process (one
+    GIL) on a machine shared by several jobs, where a stall of half a second was seen once in
+    eight runs (8 TPDOs counted late or missing); in lockstep the deadline changes no result."""
     cfg = load_config()
     return dataclasses.replace(cfg, trajectory=dataclasses.replace(cfg.trajectory, period_s=2.0),
-                               bus=dataclasses.replace(cfg.bus, product_code=FOREIGN_PRODUCT_CODE))
+                               bus=dataclasses.replace(cfg.bus, product_code=FOREIGN_PRODUCT_CODE,
+                                                       tpdo_deadline_s=2.0))
 
 
 class RestPlant:
