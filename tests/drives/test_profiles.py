@@ -228,3 +228,14 @@ def test_unquoted_hex_index_is_sub_0():
     assert profile.parse_key("0x608F:01", "w") == (0x608F, 1)
     with pytest.raises(ProtocolError, match="w: 70000 is not an object address"):
         profile.parse_key(70000, "w")
+
+
+def test_per_node_budget_splits_a_shared_rpdo():
+    from hilbridge.protocol import busload
+    nodes = pdo.default_layout((1, 2))  # TPDO1 8 bytes, TPDO2 4 bytes each; one 8-byte RPDO shared
+    shares = busload.per_node(nodes, 1000.0, 1e6)
+    bits = busload.classic_frame_bits
+    assert shares[1].bits_per_cycle == shares[2].bits_per_cycle == bits(8) + bits(4) + bits(8) / 2
+    assert shares[1].frames == 3 and shares[1].load == pytest.approx((bits(8) + bits(4) + bits(8) / 2) * 1e-3)
+    total = busload.budget_for_layout(nodes, 1000.0, 1e6)
+    assert sum(s.bits_per_cycle for s in shares.values()) + bits(0) == total.bits_per_cycle  # + SYNC
