@@ -95,6 +95,10 @@ def _run(args: argparse.Namespace, wrap_bus: Callable[[can.BusABC], can.BusABC] 
     robot = build_robot(cfg)
     start = make_trajectory(cfg.trajectory, robot, source=cfg.source_path)(0.0)[0]
     plant = build_plant(cfg, robot=robot)
+    # the first sense pays the sensor models' lazy set-up (tens of ms): now, before the drives
+    # are on the bus, not at the first SYNC of a realtime run (where it stopped runs by the miss
+    # policy, docs/robustness.md); the reset restarts the noise streams, so nothing else changes
+    plant.sense()
     plant.reset_at_rest(start)
     bus = open_bus(settings)
     if wrap_bus is not None:

@@ -6,7 +6,10 @@ The options are firmware-sim's (``--interface``, ``--channel``, ``--clock``, ...
 0..1 per frame), ``delay_s=S``, ``seed=N`` and ``directions=rx+tx`` (``rx``: what the drives
 receive, SYNC, RPDOs, SDO requests, the master's heartbeat; ``tx``: what they send, TPDOs, EMCY,
 SDO answers, heartbeats). The faults begin with the first SYNC (bring-up by SDO is untouched):
-:class:`~hilbridge.conformance.faultbus.FaultyBus` around the bus firmware-sim opens.
+:class:`~hilbridge.conformance.faultbus.FaultyBus` around the bus firmware-sim opens. Without
+``--faults`` (or with an empty one) it is firmware-sim as it is: the wrapper makes the drive host
+take python-can's generic receive and send path instead of its own socket path
+(:mod:`hilbridge.busport`), which costs time of its own (docs/robustness.md).
 firmware_sim itself never imports the conformance package (the layers); this wrapper, of the
 orchestration layer, hands it the bus wrapper.
 """
@@ -67,6 +70,8 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as err:
         print(f"{pre.prog}: error: {err}", file=sys.stderr)
         return 2
+    if not args.faults.strip():
+        return cli.main(rest)  # no fault asked for: firmware-sim as it is, without the wrapper's generic path
     wrapped: list[FaultyBus] = []
 
     def wrap(bus):

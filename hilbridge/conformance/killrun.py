@@ -7,10 +7,10 @@ network namespace: ``tools/netns-run``) or ``socketcan`` (``vcan0``: ``tools/vca
 victim is killed:
 
 - ``bringup``: as soon as the master says it is bringing the drives up;
-- ``cyclic``: half a second after the drives are up;
-- ``shutdown``: the master is sent SIGTERM half a second after the drives are up (which starts
-  its shutdown: quick stop by RPDO and SDO, disable, pre-operational) and the victim is killed
-  30 ms later (the shutdown takes a few tens of ms: the SDO writes to each drive).
+- ``cyclic``: once the master's log has grown past 50 kB (it is written once a cycle: the cycles run);
+- ``shutdown``: the master is sent SIGTERM at that point (which starts its shutdown: quick stop by
+  RPDO and SDO, disable, pre-operational) and the victim is killed as soon as the first quick stop
+  by SDO is seen on the bus (a listener of its own).
 
 Where the kill landed is judged from the master's candump log, not assumed: no SYNC in it,
 bring-up; SYNCs and none of the shutdown's frames (NMT pre-operational, 0x000 0x80), cyclic; some
@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -162,6 +161,39 @@ def _master(where: Where, out: Path) -> subprocess.Popen:
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
 
 
+def _into_shutdown(where: Where, master: subprocess.Popen, delay_s: float, timeout_s: float = 30) -> None:
+    """SIGTERM to the master, then wait until its shutdown is on the bus: its SDO write of quick
+    stop to a drive's controlword (0x6040 = 0x0002, after the quick-stop RPDO and SYNC), and
+    ``delay_s`` more. The master handles SIGTERM at the end of a cycle, which takes from a few ms
+    to tens of ms (User-Mode Linux): a fixed delay from the signal lands in the cycles as often as
+    not."""
+    spy = where.open()
+    try:
+        master.send_signal(signal.SIGTERM)
+        t_end = time.monotonic() + timeout_s
+        while time.monotonic() < t_end:
+            m = spy.recv(0.2)
+            if (m is not None and not m.is_extended_id and 0x601 <= m.arbitration_id <= 0x67F
+                    and bytes(m.data[:6]) == b"\x2b\x40\x60\x00\x02\x00"):
+                break
+            if master.poll() is not None:
+                raise HilbridgeError(f"the master exited (status {master.returncode}) before its shutdown was seen")
+        else:
+            raise HilbridgeError(f"no quick stop by SDO from the master within {timeout_s} s of SIGTERM")
+    finally:
+        spy.shutdown()
+    time.sleep(delay_s)
+
+
+def _wait_cycling(log: Path, proc: subprocess.Popen, min_bytes: int = 50_000, timeout_s: float = 120) -> None:
+    """Until the master's log has grown past bring-up (it is written once a cycle: cycles run)."""
+    t_end = time.monotonic() + timeout_s
+    while not (log.exists() and log.stat().st_size > min_bytes):
+        if proc.poll() is not None or time.monotonic() > t_end:
+            raise HilbridgeError(f"the master's cycles did not start within {timeout_s} s (exit {proc.poll()})")
+        time.sleep(0.02)
+
+
 def drive_states(where: Where, newest: dict[int, int] | None = None) -> tuple[bool, str]:
     """(every drive answers and is safe, what each reported): 0x6041, 0x6077, 0x1003:01 (the
     newest error code of each node also into ``newest``)."""
@@ -225,7 +257,10 @@ def _judge_log(log: Path, res: KillResult, t_kill_wall: float) -> None:
             clean = log.with_suffix(".whole.log")
             clean.write_text("\n".join(lines[:-1]) + "\n")
             log = clean
-        res.log_cycles = len(replay(log, make_layout(NODES)).cycles)
+        try:
+            res.log_cycles = len(replay(log, make_layout(NODES)).cycles)
+        except (ValueError, HilbridgeError) as exc:  # a line python-can's reader refuses
+            res.problems.append(f"{log.name}: the replay fails: {exc}")
 
 
 def _judge_rrd(rrd: Path, res: KillResult) -> None:
@@ -248,7 +283,7 @@ def _judge_rrd(rrd: Path, res: KillResult) -> None:
     res.rrd_last_cycle = max(last) if last else None
 
 
-def kill_run(where: Where, victim: str, phase: str, tmp: Path, *, shutdown_delay_s: float = 0.03) -> KillResult:
+def kill_run(where: Where, victim: str, phase: str, tmp: Path, *, shutdown_delay_s: float = 0.0) -> KillResult:
     """One run, one kill (see the module docstring)."""
     if victim not in VICTIMS or phase not in PHASES:
         raise HilbridgeError(f"victim is one of {VICTIMS} and phase one of {PHASES}, got {victim!r}, {phase!r}")
@@ -264,10 +299,9 @@ def kill_run(where: Where, victim: str, phase: str, tmp: Path, *, shutdown_delay
             lines.wait_for("bringing up nodes", 120, master)
         else:
             lines.wait_for("drives up in", 120, master)
-            time.sleep(0.5)
+            _wait_cycling(out / "adaptive.log", master)
             if phase == "shutdown":
-                master.send_signal(signal.SIGTERM)
-                time.sleep(shutdown_delay_s)
+                _into_shutdown(where, master, shutdown_delay_s)
         (master if victim == "master" else drives).send_signal(signal.SIGKILL)
         t_kill, t_kill_wall = time.monotonic(), time.time()
         if victim == "master":
