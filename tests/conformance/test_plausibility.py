@@ -241,3 +241,22 @@ def test_a_demo_with_a_torque_sensor_offset_exits_with_an_error_naming_the_joint
     want = f"node 1: {joint}: torque sensor and encoders disagree"
     assert any("baseline: drives left safe" in x and f"fault of node 1: {joint}: torque sensor" in x for x in lines), lines
     assert lines[-1].startswith(f"hilbridge: error: {want}") and "in 3 consecutive cycles" in lines[-1], lines[-1]
+
+
+def test_the_residual_peaks_of_a_demo_s_signals(tmp_path, capsys):
+    """``python -m hilbridge.conformance.robustness --residuals signals.npz``: per law and joint the
+    peak |tau - K (theta - q) - D (deflection rate)| over the fresh rows (a stale row is NaN)."""
+    from hilbridge.conformance import robustness
+
+    k = [j.stiffness_nm_per_rad for j in load_config().robot.joints]
+    theta = np.array([[1e-4, 0.0], [2e-4, 0.0], [np.nan, np.nan], [3e-4, 1e-4]])
+    q = np.zeros((4, 2))
+    tau = theta * np.array(k) + np.array([[0.5, -0.25], [-0.75, 0.0], [np.nan, np.nan], [0.0, 0.125]])
+    path = tmp_path / "signals.npz"
+    np.savez(path, law_measured_joint_torque_nm=tau, law_measured_motor_position_rad=theta,
+             law_measured_link_position_rad=q)
+    assert robustness.residual_peaks(str(path), None) == [("law", [0.75, 0.25])]
+    assert robustness.main(["--residuals", str(path)]) == 0
+    assert "law: peak |tau - K (theta - q) - D (deflection rate)| per joint [0.75, 0.25] N m" in capsys.readouterr().out
+    assert robustness.main(["--residuals", str(tmp_path / "missing.npz")]) == 2
+    assert "missing.npz" in capsys.readouterr().err
