@@ -14,7 +14,9 @@ SYNCs, at least one period), or the joint deflection |motor position - link posi
 0x2041 (mrad). A stuck link
 encoder is seen by the deflection check once the motor has moved on, a jump by the speed check
 at the next SYNC. A torque sensor offset is not detectable from the drive's own samples (it
-needs a model of the joint) and is not detected.
+needs a model of the joint: from them it looks like a load); the master detects it against the
+spring K (theta - q) it knows (``hilbridge.master.plausibility``). The master writes both limits
+at bring-up from the config's ``plausibility`` section.
 """
 
 from __future__ import annotations
