@@ -230,6 +230,8 @@ def _judge_log(log: Path, res: KillResult, t_kill_wall: float) -> None:
     text = log.read_text(errors="replace")
     lines = text.splitlines()
     res.log_torn_last_line = bool(text) and not text.endswith("\n")
+    if res.log_torn_last_line:
+        lines = lines[:-1]  # the line the kill cut: not a frame, whatever is left of it
     good = 0
     syncs = shutdown = False
     for k, line in enumerate(lines):
@@ -240,8 +242,6 @@ def _judge_log(log: Path, res: KillResult, t_kill_wall: float) -> None:
             int(cob, 16)
             bytes.fromhex(data)
         except (IndexError, ValueError):
-            if k == len(lines) - 1 and res.log_torn_last_line:
-                continue  # the line the kill cut
             res.problems.append(f"{log.name}: line {k + 1} unreadable: {line[:80]!r}")
             continue
         good += 1
@@ -255,7 +255,7 @@ def _judge_log(log: Path, res: KillResult, t_kill_wall: float) -> None:
     if syncs:
         if res.log_torn_last_line:  # the replay reads whole lines
             clean = log.with_suffix(".whole.log")
-            clean.write_text("\n".join(lines[:-1]) + "\n")
+            clean.write_text("\n".join(lines) + "\n")
             log = clean
         try:
             res.log_cycles = len(replay(log, make_layout(NODES)).cycles)
