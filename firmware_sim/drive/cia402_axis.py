@@ -46,6 +46,7 @@ S = Cia402State
 _CW, _QSO, _RATED, _TARGET = (OD_CONTROLWORD, 0), (OD_QUICK_STOP_OPTION, 0), (OD_RATED_TORQUE, 0), (OD_TARGET_TORQUE, 0)
 _MOTOR_CMD, _MAX_TQ, _TQ_ACT = (OD_MOTOR_TORQUE_CMD, 0), (OD_MAX_TORQUE, 0), (OD_TORQUE_ACTUAL, 0)
 _SW, _MODE = (OD_STATUSWORD, 0), (OD_MODES_DISPLAY, 0)
+_motor_torque_nm = scaling.MOTOR_TORQUE.decode  # 0x2000 raw -> N m (bound once: every SYNC)
 _STATUSWORDS: dict[tuple[Cia402State, bool, bool], int] = {}  # cia402.statusword is pure: memoised
 
 
@@ -72,7 +73,7 @@ class Cia402Axis:
         store: the node's object dictionary; the axis registers the write hooks of 0x6040,
             0x6060, 0x2000 and 0x6071 on it.
         emcy: the node's EMCY producer (faults, lost connection, fault reset).
-        counters: the node's counters (``torque_clamped``).
+        counters: the node's counters (``torque_clamped``: SYNC periods whose torque 0x6072 limited).
         log: where transitions (debug) and lost connections (warning) are logged.
 
     ``state``, ``applied_torque_nm`` (N m, over the present period) and ``internal_limit`` are
@@ -118,6 +119,8 @@ class Cia402Axis:
     # ------------------------------------------------------------------ inputs
     def controlword_written(self) -> None:
         """0x6040 was written (SDO or RPDO): evaluate the state machine, update the torque."""
+        if self._steady():
+            return  # the same 'enable operation' again: no transition, the same torque
         self._step()
         self._update_torque()
 
@@ -128,8 +131,10 @@ class Cia402Axis:
     def on_sync(self) -> None:
         """SYNC, after the RPDO data: a quick stop one period old ends; the torque for the next
         period is set. Ends the SYNC period (see the quick stop in the module docstring)."""
-        self._step(sync=True)
+        if not self._steady():
+            self._step(sync=True)
         self._update_torque(take_command=True)
+        self._counters.torque_clamped += self.internal_limit
         self._qs_fresh = False
 
     def drop_commands(self) -> None:
@@ -187,6 +192,14 @@ class Cia402Axis:
         if value != OperationMode.CYCLIC_SYNC_TORQUE:
             raise self._store.abort(index, sub, SdoAbort.INVALID_VALUE)
 
+    def _steady(self) -> bool:
+        """Operation enabled, no fault pending, and the controlword the one evaluated last: an
+        evaluation would change nothing (no transition of ``cia402.step`` starts from Operation
+        enabled without a new command or a fault; the edge of bit 7 needs a changed word). The
+        drive's cyclic case, every RPDO and every SYNC: it skips the evaluation."""
+        return (self.state is S.OPERATION_ENABLED and self._fault_code is None
+                and self._store.values[_CW] == self._prev_cw)
+
     def _step(self, *, sync: bool = False) -> None:
         """Evaluate the state machine; automatic transitions 1 and 14 follow at once, and the
         quick stop (0x605A 1..4) ends at the next SYNC, after one period of zero torque."""
@@ -235,14 +248,11 @@ class Cia402Axis:
             if self._torque_source == OD_TARGET_TORQUE:
                 self._command_nm = scaling.permille_to_nm(int(values[_TARGET]), rated_mnm)
             else:
-                self._command_nm = scaling.MOTOR_TORQUE.decode(int(values[_MOTOR_CMD]))
-        target = self._command_nm
+                self._command_nm = _motor_torque_nm(int(values[_MOTOR_CMD]))
+        target = self._command_nm if self.state is S.OPERATION_ENABLED else 0.0  # cia402.torque_allowed
         limit = scaling.permille_to_nm(int(values[_MAX_TQ]), rated_mnm)
-        if self.state is not S.OPERATION_ENABLED:  # cia402.torque_allowed
-            target = 0.0
-        clamped = max(-limit, min(limit, target))
+        clamped = -limit if target < -limit else limit if target > limit else target
         self.internal_limit = clamped != target
-        self._counters.torque_clamped += self.internal_limit
         self.applied_torque_nm = clamped
         values[_TQ_ACT] = scaling.nm_to_permille(clamped, rated_mnm).raw
         values[_SW] = self.statusword()

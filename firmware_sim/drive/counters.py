@@ -26,5 +26,5 @@ class NodeCounters:
     emcy_sent: int = 0  # EmcyProducer
     malformed: int = 0  # DriveNode: frames the node could not decode
     saturated: int = 0  # store_sample: sensor values clamped to their object's range
-    torque_clamped: int = 0  # Cia402Axis: torque updates limited by 0x6072 (max torque)
+    torque_clamped: int = 0  # Cia402Axis: SYNC periods whose torque 0x6072 (max torque) limited
     sensor_faults: int = 0  # DriveNode: implausible link encoder samples (0x2040, 0x2041)

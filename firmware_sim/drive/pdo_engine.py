@@ -74,6 +74,8 @@ class PdoEngine:
         self._on_torque_command = on_torque_command
         self._on_comm_error = on_comm_error
         self._pdos: pdo_rules.CompiledPdos | None = None  # rebuilt when store.pdo_version moves
+        #: per RPDO of the compiled layout: whether its data may be stored directly (_direct_write)
+        self._direct: list[bool | None] = [None] * pdo_rules.N_PDOS
         self._operational = False
         self._pending: dict[int, bytes] = {}  # RPDO number -> data of its latest frame since SYNC
         self._missed = 0  # SYNCs since the last RPDO
@@ -120,6 +122,7 @@ class PdoEngine:
         c = self._pdos
         if c is None or c.version != self._store.pdo_version:
             c = self._pdos = pdo_rules.compile_pdos(self._store)
+            self._direct = [None] * pdo_rules.N_PDOS
         return c
 
     def listens_to(self, cob_id: int) -> bool:
@@ -170,8 +173,25 @@ class PdoEngine:
                 self._on_comm_error(EmcyCode.RPDO_TIMEOUT, f"no RPDO for {self._missed} SYNC cycles")
 
     def _write(self, k: int, data: bytes) -> None:
-        r = self.plan().rx[k]
+        plan = self.plan()
+        r = plan.rx[k]
         if r is not None and len(data) >= r.byte_length:
+            direct = self._direct[k]
+            if direct is None:
+                direct = self._direct[k] = _direct_write(self._store, r)
+            if direct:  # the usual mapping: cyclic objects only, stored without set()'s checks
+                values = self._store.values
+                cw_written = False
+                for key, v in zip(r.codec.keys, r.codec.unpack(data)):
+                    values[key] = v
+                    index = key[0]
+                    if index == OD_CONTROLWORD:
+                        cw_written = True
+                    elif index == OD_MOTOR_TORQUE_CMD or index == OD_TARGET_TORQUE:
+                        self._on_torque_command(index)
+                if cw_written:
+                    self._on_controlword()
+                return
             pairs = r.unpack(data)
         else:  # disabled or remapped since it came in: the mapping in force now, as it is
             mapping = pdo_rules.mapping_of(self._store, OD_RPDO_MAP + k)
@@ -197,14 +217,22 @@ class PdoEngine:
         counts = self._tpdo_syncs
         if counter is not None and int(values[_OVERFLOW]) < 2:
             counter = None  # the node does not use the counter (0x1019 0): a SYNC like any other
-        for t in self.plan().tx:
-            k = t.k
-            if t.transmission_type == 0:
+        plan = self.plan()
+        emit = self._emit
+        for t in plan.tx:
+            k, ttype = t.k, t.transmission_type
+            if ttype == 1 and not t.start:  # every SYNC: the cyclic case, first
+                codec = t.codec
+                emit(Frame(t.cob_id, codec.pack([values[key] for key in codec.keys])))
+                counts[k] = 0
+                self._counters.tpdos_sent += 1
+                continue
+            if ttype == 0:
                 data = t.pack(values)
                 if data != self._last_data[k]:
                     self._send(t, data, now_s)
                 continue
-            if not t.cyclic:
+            if ttype > 240:
                 continue
             if counter is not None and t.start and not self._started[k]:
                 if counter != t.start:
@@ -217,7 +245,7 @@ class PdoEngine:
             counts[k] = 0
             self._emit(Frame(t.cob_id, t.pack(values)))
             self._counters.tpdos_sent += 1
-        if self.plan().tx_events:
+        if plan.tx_events:
             self.transmit_events(now_s)
 
     def _send(self, t: pdo_rules.TxPdo, data: bytes, now_s: float) -> None:
@@ -269,3 +297,9 @@ class PdoEngine:
             raise self._store.abort(index, sub, SdoAbort.CANNOT_STORE_STATE)
         if int(value) == 1 or int(value) > 240:
             raise self._store.abort(index, sub, SdoAbort.INVALID_VALUE)
+
+
+def _direct_write(store: ObjectStore, r: pdo_rules.RxPdo) -> bool:
+    """Whether ``store.set`` of each object of RPDO ``r`` is a plain store: every mapped object
+    exists and none is a PDO parameter (whose write moves ``store.pdo_version``)."""
+    return all(key in store.values and not 0x1400 <= key[0] < 0x1C00 for key in r.codec.keys)
