@@ -11,14 +11,17 @@ python-can's generic path is made for every backend and pays for it on every fra
 A :class:`BusPort` does the same work on the backends whose transport it knows, without the
 layers: on ``udp_multicast`` it reads the bus's own socket (``MSG_DONTWAIT``, ``select`` only when
 it has to wait) and writes python-can's datagram format directly (the same bytes as
-``pack_message``, checked byte for byte by the tests); on ``virtual`` it puts one message per
+``pack_message``, checked byte for byte by the tests) from a socket of its own, whose datagrams
+the bus's socket filters out (multicast loopback hands every sender its own frames back: each
+would cost this process a wake-up, a receive and a decode, and the drives send four a cycle); on ``virtual`` it puts one message per
 receiver into python-can's queues as ``VirtualBus.send`` does, without the deep copy, and takes
 from its own queue. Every other backend (socketcan, pcan, ...) gets python-can's ``recv``/``send``
 unchanged (what the ports buy: ``tools/bench``'s ``lockstep_cycles_per_s.virtual`` against
 ``virtual_python_can``). The received messages are ``can.Message`` objects as python-can would deliver them
 (``is_rx`` True, ``timestamp`` the receive time, ``time.time()``), so everything downstream
 (recording, routing) is unchanged. A port never changes the bus's settings (blocking mode,
-filters); a bus with filters set gets the generic path, which applies them.
+python-can's filters; a bus with filters set gets the generic path, which applies them) except
+for that socket filter on ``udp_multicast``, which hides from the bus only what its port sent.
 
 The port reads private attributes of python-can's two bus classes (``_multicast._socket``,
 ``_send_destination``; ``queue``, ``channel``); :func:`open_port` checks them and falls back to
@@ -74,6 +77,9 @@ class BusPort:
     """
 
     kind = "generic"
+    #: whether the frames sent through this port come back to this bus (python-can's
+    #: ``udp_multicast`` loops them back; see :class:`UdpMulticastPort`)
+    echoes_sent = True
 
     def __init__(self, bus: can.BusABC):
         self.bus = bus
@@ -135,8 +141,34 @@ def pack_frame(cob_id: int, data: bytes | bytearray, timestamp: float) -> bytes:
     return b"".join((_HEAD, _F64.pack(timestamp), _MID, _COB[cob_id], _FLAGS, _LEN[len(data)], data, _TAIL))
 
 
+#: Linux SO_ATTACH_FILTER (asm-generic/socket.h; the socket module does not name it)
+_SO_ATTACH_FILTER = 26
+
+
+def _drop_source_port(port: int) -> bytes:
+    """A classic BPF socket filter (struct sock_filter[]) that drops UDP datagrams whose source
+    port is ``port`` and keeps the rest: on a UDP socket the filter sees the datagram from its
+    UDP header on, whose first half-word is the source port."""
+    ins = struct.Struct("HBBI")
+    return b"".join((ins.pack(0x28, 0, 0, 0),  # ldh [0]
+                     ins.pack(0x15, 0, 1, port),  # jeq #port, next, skip one
+                     ins.pack(0x06, 0, 0, 0),  # ret #0: dropped
+                     ins.pack(0x06, 0, 0, 0xFFFFFFFF)))  # ret #-1: kept whole
+
+
 class UdpMulticastPort(BusPort):
-    """python-can's ``udp_multicast`` bus, read and written on its socket (see the module docstring)."""
+    """python-can's ``udp_multicast`` bus, read on its socket and written on a socket of the port's
+    own (see the module docstring).
+
+    Sending from a socket of its own is what lets the bus not hear itself: every datagram of the
+    port leaves from that socket's port number, and a socket filter on the bus's socket drops
+    the datagrams from it before they are queued, so the copies multicast loopback makes of the
+    port's frames never wake this process nor cost it a receive (the other processes of the group
+    get them as ever: python-can's receivers ignore the source port). ``echoes_sent`` says
+    whether that took (Linux); elsewhere the port sends on the bus's socket and the copies come
+    back as with python-can's own ``send``. Frames sent with the bus's own ``send`` (python-can's
+    periodic tasks) come back in either case.
+    """
 
     kind = "udp_multicast"
 
@@ -150,6 +182,36 @@ class UdpMulticastPort(BusPort):
         import msgpack  # type: ignore[import-untyped]  # python-can's dependency of this backend
 
         self._unpackb: Callable[..., object] = msgpack.unpackb
+        self._tx = self._sock
+        self._filter_buf: object = None  # the filter program, alive as long as the port
+        self.echoes_sent = True
+        try:
+            self._tx, self._filter_buf = self._own_sender(mc)
+            self.echoes_sent = False
+        except (OSError, AttributeError, ValueError) as exc:  # not Linux, or no filter: the bus's socket
+            log.debug("udp_multicast: own frames come back (%s)", exc)
+
+    def _own_sender(self, mc) -> tuple[socket.socket, object]:
+        import ctypes
+        import weakref
+
+        tx = socket.socket(self._sock.family, socket.SOCK_DGRAM)
+        try:
+            hops = struct.pack("@I", mc.hop_limit)  # as python-can sets its socket
+            if self._sock.family == socket.AF_INET:
+                tx.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, hops)
+            else:
+                tx.setsockopt(socket.IPPROTO_IPV6, socket.IPV6_MULTICAST_HOPS, hops)
+            tx.bind(("", 0) if self._sock.family == socket.AF_INET else ("::", 0))
+            program = _drop_source_port(tx.getsockname()[1])
+            buf = ctypes.create_string_buffer(program, len(program))
+            fprog = struct.pack("HL", len(program) // 8, ctypes.addressof(buf))  # struct sock_fprog
+            self._sock.setsockopt(socket.SOL_SOCKET, _SO_ATTACH_FILTER, fprog)
+        except BaseException:
+            tx.close()
+            raise
+        weakref.finalize(self, tx.close)
+        return tx, buf
 
     def recv(self, timeout_s: float | None) -> can.Message | None:
         sock, size = self._sock, self._max
@@ -215,7 +277,11 @@ class UdpMulticastPort(BusPort):
     def send(self, msg: can.Message) -> None:
         if (msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame or msg.is_fd
                 or msg.channel is not None or msg.arbitration_id > 0x7FF or len(msg.data) > 8 or msg.dlc != len(msg.data)):
-            self.bus.send(msg)
+            if msg.is_fd and not self._fd_ok:
+                raise can.CanOperationError("cannot send FD message over bus with CAN FD disabled")
+            from can.interfaces.udp_multicast.utils import pack_message
+
+            self._sendto(pack_message(msg))  # python-can's own datagram, from the port's socket
             return
         self._sendto(pack_frame(msg.arbitration_id, msg.data, msg.timestamp))
 
@@ -224,7 +290,7 @@ class UdpMulticastPort(BusPort):
 
     def _sendto(self, datagram: bytes) -> None:
         try:
-            sent = self._sock.sendto(datagram, self._dest)
+            sent = self._tx.sendto(datagram, self._dest)
         except OSError as exc:
             raise can.CanOperationError(f"failed to send via socket: {exc}") from exc
         if sent < len(datagram):
@@ -318,6 +384,8 @@ class VirtualPort(BusPort):
 #: ``HILBRIDGE_BUSPORT=generic`` in the environment: python-can's own path everywhere (a check
 #: that a problem is not the port's, and the "before" of the benchmark)
 GENERIC_ENV = "HILBRIDGE_BUSPORT"
+#: where a udp_multicast bus keeps its port (see open_port)
+_PORT_ATTR = "_hilbridge_port"
 
 
 def open_port(bus: can.BusABC) -> BusPort:
@@ -329,7 +397,13 @@ def open_port(bus: can.BusABC) -> BusPort:
         if type(bus) is UdpMulticastBus:
             mc = bus._multicast  # noqa: SLF001
             if isinstance(mc._socket, socket.socket) and mc._send_destination and mc.max_buffer > 0:  # noqa: SLF001
-                return UdpMulticastPort(bus)
+                # one port per bus, as long as the bus: its socket filter names the port's sending
+                # socket, which must stay open (its port number taken) while the filter is there
+                port = getattr(bus, _PORT_ATTR, None)
+                if port is None:
+                    port = UdpMulticastPort(bus)
+                    setattr(bus, _PORT_ATTR, port)
+                return port
         elif type(bus) is VirtualBus:
             if isinstance(bus.queue, queue.Queue) and isinstance(bus.channel, list):
                 return VirtualPort(bus)

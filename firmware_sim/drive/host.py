@@ -4,8 +4,9 @@ Frames arrive on the host's receive thread, which calls ``bus.recv`` itself and 
 to the ``DriveNode``s (no ``can.Notifier`` in between: its lock and listener dispatch cost more
 than the routing, once per frame); a small timer thread drives heartbeats and timeouts. A
 malformed, foreign or unroutable frame is counted and logged, never raised: a drive must not
-die of its bus. On python-can's ``udp_multicast`` the copies of the host's own frames come back
-to it and are dropped unseen (:mod:`hilbridge.protocol.own_echo`).
+die of its bus. On python-can's ``udp_multicast`` the copies of the host's own frames do not come
+back to it (its port sends from a socket that the bus's socket filters out, :mod:`hilbridge.busport`);
+where they do (python-can's own path), they are dropped unseen (:mod:`hilbridge.protocol.own_echo`).
 
 Time: every timestamp the nodes get is ``time_fn()`` (default ``time.monotonic``). With
 ``tick_s=None`` there is no timer thread (and, in realtime, no plant thread): the caller runs the
@@ -149,7 +150,9 @@ class DriveHost:
         self._next_inline_tick_s = 0.0  # lockstep, inline delivery: when _on_inline runs tick() next
         self.faults = FaultHooks(self.node_ids, self._source_of, wake=self._wake.set)
         # udp_multicast hands every sender its own frames back: recognised and dropped uncounted
-        self.own_echo: OwnEcho | None = OwnEcho() if isinstance(bus, UdpMulticastBus) else None
+        # (every frame of the host goes out through its port: none comes back where the port filters them)
+        self.own_echo: OwnEcho | None = (OwnEcho() if isinstance(bus, UdpMulticastBus) and self.port.echoes_sent
+                                         else None)
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> DriveHost:

@@ -117,7 +117,8 @@ class Network:
         self._paused = False  # notifier stopped on purpose: only poll() receives
         self.last_callback_error: BaseException | None = None
         self._listener = _Listener(self._on_message, self._on_bus_error, poll_s)
-        # udp_multicast hands every sender its own frames back: recognised and dropped unseen
+        # udp_multicast hands every sender its own frames back: recognised and dropped unseen (the
+        # port's own sends do not come back where it filters them; python-can's periodic tasks do)
         self.own_echo: OwnEcho | None = OwnEcho() if isinstance(bus, UdpMulticastBus) else None
         # the first bus error not yet raised to a waiter; its own lock, never held while taking another
         self._error_lock = threading.Lock()
@@ -354,7 +355,7 @@ class Network:
         with self._lock:
             if before_send is not None:
                 before_send()
-            if self.own_echo is not None:
+            if self.own_echo is not None and self.port.echoes_sent:
                 self.own_echo.sent(frame.cob_id, frame.data)
             try:
                 self.port.send(msg)

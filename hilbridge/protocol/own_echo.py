@@ -17,7 +17,9 @@ recognised by count, whatever the order of its copy among the others. A frame of
 one of ours would be taken for our copy; CANopen gives every COB-ID one producer, so that needs
 a second producer of the same frame, and even then one copy per frame sent is dropped, no more.
 The filter is used only on a bus that loops its frames back: elsewhere nothing would ever come
-back and a peer's equal frame would be dropped for nothing.
+back and a peer's equal frame would be dropped for nothing. (hilbridge.busport's udp_multicast
+port sends from a socket of its own that the bus's socket filters out: the frames it sends never
+come back and are not registered here; python-can's own sends still are.)
 
 Pure bookkeeping (no I/O, no clock, no python-can); not thread-safe: the caller serialises
 :meth:`sent` and :meth:`take` (the master and the drive host both hold their bus lock).

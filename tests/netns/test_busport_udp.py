@@ -1,5 +1,6 @@
 """hilbridge.busport on real udp_multicast sockets: a port and plain python-can buses of one group
-exchange the same frames both ways, the timeouts hold, and a closed socket is python-can's error."""
+exchange the same frames both ways, the port's own frames do not come back to its bus, the
+timeouts hold, and a closed socket is python-can's error."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import time
 import can
 import pytest
 
-from hilbridge.busport import UdpMulticastPort, open_port
+from hilbridge.busport import GENERIC_ENV, UdpMulticastPort, open_port
 
 
 def _bus(group_port):
@@ -37,14 +38,37 @@ def test_port_and_python_can_exchange_the_same_frames(group_port):
         got = _recv_all(b, len(frames) + 1)
         assert [(m.arbitration_id, bytes(m.data)) for m in got[:-1]] == frames
         assert got[-1].is_extended_id and got[-1].arbitration_id == 0x1ABCDEF
-        # and the other way round; the port also gets its own copies (multicast loopback), in order
-        own = _recv_all(port, len(frames) + 1)
-        assert [(m.arbitration_id, bytes(m.data)) for m in own[:-1]] == frames
+        # the port's own frames do not come back to its bus (they leave from the port's socket,
+        # which the bus's socket filters out); what the bus sends itself (python-can) still does
+        assert port.echoes_sent is False
+        assert _recv_all(port, 1, timeout_s=0.3) == []
+        assert _recv_all(a, 1, timeout_s=0.3) == [], "python-can's own recv of the bus: filtered too"
+        a.send(can.Message(arbitration_id=0x123, data=b"\x05", is_extended_id=False))
+        back = _recv_all(port, 1)
+        assert [(m.arbitration_id, bytes(m.data)) for m in back] == [(0x123, b"\x05")]
+        assert [(m.arbitration_id, bytes(m.data)) for m in _recv_all(b, 1)] == [(0x123, b"\x05")]
         for cob, data in frames:
             b.send(can.Message(arbitration_id=cob, data=data, is_extended_id=False))
         got = _recv_all(port, len(frames))
         assert [(m.arbitration_id, bytes(m.data), m.is_rx) for m in got] == [(c, d, True) for c, d in frames]
         assert all(abs(m.timestamp - time.time()) < 5 for m in got), "receive time, wall clock"
+    finally:
+        a.shutdown()
+        b.shutdown()
+
+
+def test_one_port_per_bus_and_python_cans_path_still_hears_itself(group_port, monkeypatch):
+    a, b = _bus(group_port), _bus(group_port)
+    try:
+        port = open_port(a)
+        assert open_port(a) is port, "one sending socket and one filter per bus"
+        assert open_port(b) is not port
+        monkeypatch.setenv(GENERIC_ENV, "generic")
+        generic = open_port(b)
+        assert not isinstance(generic, UdpMulticastPort) and generic.echoes_sent
+        generic.send_frame(0x181, b"\x01\x02")
+        assert [(m.arbitration_id, bytes(m.data)) for m in _recv_all(b, 1)] == [(0x181, b"\x01\x02")]
+        assert [(m.arbitration_id, bytes(m.data)) for m in _recv_all(port, 1)] == [(0x181, b"\x01\x02")]
     finally:
         a.shutdown()
         b.shutdown()

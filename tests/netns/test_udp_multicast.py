@@ -1,5 +1,7 @@
 """The master and the emulated drives on python-can's udp_multicast, where every sender also
-receives its own frames: the copies are dropped unseen (not counted, not recorded, not answered).
+receives its own frames: hilbridge.busport sends from a socket of its own that the bus's socket
+filters out, so the copies never arrive; on python-can's own path (``HILBRIDGE_BUSPORT=generic``)
+they arrive and are dropped unseen (not counted, not recorded, not answered).
 
 - one process, two bus objects (two sockets of one group): bring-up and lockstep cycles;
 - the canopen package's SDO client against the emulated drives: every request answered once;
@@ -14,10 +16,12 @@ from pathlib import Path
 import can
 import canopen
 import numpy as np
+import pytest
 
 from firmware_sim.drive import DriveHost
 from firmware_sim.physics import build_plant
 from hilbridge.benchmarks.processes import firmware_sim
+from hilbridge.busport import GENERIC_ENV
 from hilbridge.busrun import master_config
 from hilbridge.config import load_config
 from hilbridge.master import Master
@@ -41,14 +45,26 @@ def _log_lines(path: Path) -> list[tuple[int, str]]:
 
 
 def _settle(host: DriveHost, timeout_s: float = 2.0) -> None:
-    """Wait until the copies of everything the host sent have come back (loopback is fast)."""
-    assert host.own_echo is not None
+    """Wait until the copies of everything the host sent have come back (loopback is fast);
+    with the port's filter nothing comes back: a short wait for anything that would."""
+    if host.own_echo is None:
+        time.sleep(0.2)
+        return
     t0 = time.monotonic()
     while len(host.own_echo) and time.monotonic() - t0 < timeout_s:
         time.sleep(0.01)
 
 
-def test_master_and_drives_in_one_process_drop_their_own_frames(group_port, tmp_path):
+@pytest.fixture(params=["port", "generic"])
+def path(request, monkeypatch) -> str:
+    """'port': hilbridge.busport's socket of its own (the copies never come back); 'generic':
+    python-can's send (every copy comes back and is dropped by the own-echo filter)."""
+    if request.param == "generic":
+        monkeypatch.setenv(GENERIC_ENV, "generic")
+    return request.param
+
+
+def test_master_and_drives_in_one_process_drop_their_own_frames(group_port, tmp_path, path):
     cfg = load_config()
     plant = build_plant(cfg)
     drive_bus, master_bus = _bus(group_port), _bus(group_port)
@@ -68,8 +84,12 @@ def test_master_and_drives_in_one_process_drop_their_own_frames(group_port, tmp_
             _settle(host)
         assert host.counters.syncs >= CYCLES
         assert host.counters.foreign == 0, list(host.counters.errors)
-        assert host.own_echo is not None and host.own_echo.dropped == host.counters.frames_out
-        assert host.own_echo.lost == 0
+        if path == "port":
+            assert host.own_echo is None and not host.port.echoes_sent
+            assert not net.port.echoes_sent
+        else:
+            assert host.own_echo is not None and host.own_echo.dropped == host.counters.frames_out
+            assert host.own_echo.lost == 0
         assert net.counters.foreign == 0
         # the log: the master's own frames appear once, as sent (T), never as received (R)
         lines = _log_lines(log)
@@ -125,8 +145,9 @@ def test_firmware_sim_in_its_own_process_counts_no_frame_of_its_own(group_port, 
                     assert master.sync_and_collect().complete
                     master.send_commands(tau)
                 net = master.network
-            assert net.own_echo is not None and net.own_echo.dropped == net.counters.sent - len(net.own_echo)
-            assert net.counters.foreign == 0
+            assert net.own_echo is not None and net.counters.foreign == 0
+            # the port's frames never come back; python-can's periodic heartbeat (bring-up) does
+            assert net.own_echo.dropped < net.counters.sent - CYCLES
         finally:
             bus.shutdown()
     final = [line for line in err.read_text().splitlines() if "final" in line]
