@@ -223,7 +223,7 @@ class PdoEngine:
             k, ttype = t.k, t.transmission_type
             if ttype == 1 and not t.start:  # every SYNC: the cyclic case, first
                 codec = t.codec
-                emit(Frame(t.cob_id, codec.pack([values[key] for key in codec.keys])))
+                emit(Frame(t.cob_id, t.pack(values)))
                 counts[k] = 0
                 self._counters.tpdos_sent += 1
                 continue

@@ -142,9 +142,11 @@ MEANS_ALL = {"fw": ["--cpu", "0", "--rt-priority", "10"], "hb": ["--cpu", "1", "
 
 
 def _run_pair(out: Path, seconds: float, floor_s: float, *, fw_args: list[str], hb_args: list[str],
-              spin_s: float | None = None) -> dict:
-    """Inside a namespace: firmware-sim and ``hilbridge run --clock realtime`` (with these extra
-    options each; ``spin_s`` None: the config's); returns the run's summary.json."""
+              spin_s: float | None = None, bus: tuple[str, str] = ("udp_multicast", GROUP),
+              clock: str = "realtime") -> dict:
+    """Inside a namespace (or where vcan0 is): firmware-sim and ``hilbridge run --clock CLOCK``
+    on ``bus`` (interface, channel), with these extra options each (``spin_s`` None: the
+    config's); returns the run's summary.json."""
     from hilbridge.cli import main as hilbridge_main
 
     out.mkdir(parents=True, exist_ok=True)
@@ -158,11 +160,12 @@ def _run_pair(out: Path, seconds: float, floor_s: float, *, fw_args: list[str], 
         data.setdefault("bus", {})["spin_s"] = spin_s
         (out / "config.yaml").write_text(yaml.safe_dump(data))
         config = ["--config", str(out / "config.yaml")]
-    with firmware_sim(["--interface", "udp_multicast", "--channel", GROUP, "--clock", "realtime",
-                       "--status-s", "0", *fw_args], out / "firmware-sim.err", start_timeout_s=30):
+    interface, channel = bus
+    with firmware_sim(["--interface", interface, "--channel", channel, "--clock", clock,
+                       "--status-s", "0", *fw_args], out / "firmware-sim.err", start_timeout_s=60):
         # one trajectory period of `seconds` (quick) or 10 s periods (full): the adaptive law
         period = seconds if seconds < 10 else 10.0
-        rc = hilbridge_main(["run", *config, "--interface", "udp_multicast", "--channel", GROUP, "--clock", "realtime",
+        rc = hilbridge_main(["run", *config, "--interface", interface, "--channel", channel, "--clock", clock,
                              "--laws", "adaptive", "--periods", str(max(1, round(seconds / period))),
                              "--trajectory-period-s", f"{period:g}", "--floor-s", f"{floor_s:g}",
                              *hb_args, "--no-figures", "--out", str(out)])

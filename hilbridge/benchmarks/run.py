@@ -11,6 +11,8 @@ Figures (µs unless the key says otherwise; medians, with p99 where a distributi
   the master (:mod:`hilbridge.benchmarks.canopen_peer`);
 - ``telemetry_overhead_us`` and the telemetry thread's own CPU: what rerun telemetry costs the
   control loop (:mod:`hilbridge.benchmarks.telemetry`);
+- ``lockstep_cycles_per_s.socketcan``, ``realtime_1khz_vcan.*``: the two-process runs on real
+  SocketCAN (vcan0, through ``tools/vcan-run``; not in quick mode) (:mod:`hilbridge.benchmarks.socketcan`);
 - ``bus_load_pct``: the worst-case bus load of the default layout (``hilbridge busload``);
 - ``codec``: the PDO codec per cycle (``hilbridge bench``).
 
@@ -43,7 +45,7 @@ OPEN_TARGETS = ("realtime_1khz.checks.completed", "realtime_1khz.checks.missed_v
                 "realtime_1khz.checks.sync_late_p99_vs_floor", "peer_canopen.ratio_pass")
 
 #: The parts, in the order they run (module of hilbridge.benchmarks).
-PARTS = ("controller", "physics", "realtime", "canopen_peer", "telemetry")
+PARTS = ("controller", "physics", "realtime", "canopen_peer", "telemetry", "socketcan")
 
 
 def _checks(figures: dict[str, Any]) -> list[tuple[str, bool]]:
