@@ -94,6 +94,8 @@ LOCKSTEP_ABA_TARGETS = {"virtual": 1e6 / 2000 / 0.9, "netns": 1e6 / 1500 / 0.9}
 LAW: Literal["adaptive"] = "adaptive"
 #: (measured cycles, warm-up cycles, rounds of ours-then-theirs)
 QUICK = (500, 50, 3)
+#: the per-cycle CPU distribution and the law's CPU are read on every CPU_EVERY-th cycle (see control_loop)
+CPU_EVERY = 8
 FULL = (2000, 200, 5)
 
 _CONSUMER_TIME_S = 5.0
@@ -124,41 +126,53 @@ def _law() -> tuple[Any, Any]:
 
 def control_loop(cfg: HilConfig, sample: Sampler, command: Commander, cycles: int, warmup: int) -> dict[str, Any]:
     """``warmup`` + ``cycles`` cycles of the adaptive law through ``sample``/``command``; the
-    figures of the measured ``cycles``: wall rate and the process's CPU per cycle."""
+    figures of the measured ``cycles``: wall rate and the process's CPU per cycle.
+
+    The mean CPU per cycle is the process's CPU over all measured cycles (two clock reads); the
+    per-cycle distribution and the law's share come from every ``CPU_EVERY``-th cycle: a process
+    CPU clock read is a system call (5-20 us on this machine), and three a cycle, in both
+    masters, would add the same time to ours and theirs and pull their ratio towards 1."""
     params, traj = _law()
     state = initial_state(params)
     total = warmup + cycles
     q_d, v_d, a_d = traj.sample(np.arange(total) * cfg.control.period_s)
-    cpu = np.empty(cycles + 1)
-    law = np.zeros(cycles)  # CPU of the control law alone (the same function in both masters)
+    samples = (cycles + CPU_EVERY - 1) // CPU_EVERY
+    per = np.full(samples, np.nan)  # CPU of the sampled cycles (s)
+    law = np.full(samples, np.nan)  # CPU of the control law alone in them (the same function in both masters)
     n = len(cfg.node_ids)
     last = np.zeros(n)
     stale = 0
-    w0 = 0.0
+    w0 = cpu_first = 0.0
     clock = time.process_time
     for k in range(total):
         j = k - warmup
         if j == 0:
-            w0 = time.perf_counter()
-        if j >= 0:
-            cpu[j] = clock()
+            w0, cpu_first = time.perf_counter(), clock()
+        timed = j >= 0 and j % CPU_EVERY == 0
+        if timed:
+            t_start = clock()
         meas = sample()
         if meas is None:  # a stale sample: hold the command (as the runner does)
             command(last)
             stale += 1
-            continue
-        c0 = clock()
-        cmd, state, _ = step(params, state, meas, Desired(q_d[k], v_d[k], a_d[k]))
-        if j >= 0:
-            law[j] = clock() - c0
-        last = cmd.motor_torque_nm
-        command(last)
-    cpu[cycles] = clock()
+        else:
+            if timed:
+                c0 = clock()
+            cmd, state, _ = step(params, state, meas, Desired(q_d[k], v_d[k], a_d[k]))
+            if timed:
+                law[j // CPU_EVERY] = clock() - c0
+            last = cmd.motor_torque_nm
+            command(last)
+        if timed:
+            per[j // CPU_EVERY] = clock() - t_start
+    cpu_last = clock()
     wall = time.perf_counter() - w0
-    per = np.diff(cpu) * 1e6
-    return {"cycles": cycles, "cycles_per_s": cycles / wall, "cpu_us": float(cpu[-1] - cpu[0]) / cycles * 1e6,
-            "cpu_us_p50": float(np.percentile(per, 50)), "cpu_us_p99": float(np.percentile(per, 99)),
-            "law_cpu_us": float(law.mean() * 1e6), "stale": stale}
+    if not np.isfinite(law).any():
+        raise HilbridgeError(f"every timed cycle of {cycles} was stale: no figure of the control law")
+    per_us = per[np.isfinite(per)] * 1e6
+    return {"cycles": cycles, "cycles_per_s": cycles / wall, "cpu_us": (cpu_last - cpu_first) / cycles * 1e6,
+            "cpu_us_p50": float(np.percentile(per_us, 50)), "cpu_us_p99": float(np.percentile(per_us, 99)),
+            "law_cpu_us": float(np.nanmean(law) * 1e6), "stale": stale}
 
 
 # --- ours ---------------------------------------------------------------------------------------

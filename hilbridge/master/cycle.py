@@ -113,6 +113,8 @@ class CycleCounters:
 
 
 _FAULT_STATES = (Cia402State.FAULT, Cia402State.FAULT_REACTION_ACTIVE)
+#: the master's CPU time per cycle is measured on every CPU_EVERY-th timed cycle (see sync_and_collect)
+CPU_EVERY = 8
 
 
 class CyclicExchange:
@@ -177,6 +179,7 @@ class CyclicExchange:
         self._skipped = 0  # ticks skipped before the SYNC being prepared
         self._t_prev_sync: float | None = None
         self._cpu_row = -1  # the timing row whose RPDO send is still to be added to its CPU time
+        self._cpu_sampled = False  # that row's CPU time is measured (every CPU_EVERY-th cycle)
         self._sync_frame: Frame = codec.encode_sync()
         self._fault_word: dict[int, bool] = {}  # statusword -> reports Fault (a handful of values in a run)
         self._cobs: tuple[int, ...] = ()
@@ -311,10 +314,14 @@ class CyclicExchange:
         polling = network.paused
         realtime = self.mode == ClockMode.REALTIME
         timing = self.timing
+        # the CPU time on every CPU_EVERY-th timed cycle only: a thread CPU clock read is a system
+        # call (no vDSO), 5-20 us each on a loaded virtual machine, and four a cycle cost more
+        # than the work they would measure
+        cpu_now = timing is not None and timing.n % CPU_EVERY == 0
         if polling:
             if realtime:
                 self._wait_for_tick_polling()
-            cpu0 = time.thread_time() if timing is not None else 0.0
+            cpu0 = time.thread_time() if cpu_now else 0.0
             self._drain()
             network.service_periodic()  # the master's heartbeat, from this thread (see there)
             if self.emcy is not None and self.emcy.pending:
@@ -324,7 +331,7 @@ class CyclicExchange:
                 self.emcy.raise_if_fault()
             if realtime:
                 self._wait_for_tick()
-            cpu0 = time.thread_time() if timing is not None else 0.0
+            cpu0 = time.thread_time() if cpu_now else 0.0
         wait = self.deadline_s if deadline_s is None else deadline_s
         network.send(self._sync_frame, before_send=self._open_window)
         clock = self._clock
@@ -370,7 +377,9 @@ class CyclicExchange:
                     timing.sync_late_s[k] = t_sync - self._due
                 if decoded.complete:
                     timing.tpdo_after_sync_s[k] = t_done - t_sync
-                timing.cpu_s[k] = time.thread_time() - cpu0
+                if cpu_now:
+                    timing.cpu_s[k] = time.thread_time() - cpu0
+                self._cpu_sampled = cpu_now
                 timing.n = k + 1
                 self._cpu_row = k
             else:
@@ -432,7 +441,8 @@ class CyclicExchange:
     def send_commands(self, tau_m_nm: Sequence[float] | np.ndarray, controlwords: Sequence[int] | None = None) -> None:
         """Send the RPDOs: motor torque per joint (N m, link side) and controlwords (default: enable operation)."""
         timing = self.timing
-        cpu0 = time.thread_time() if timing is not None else 0.0
+        cpu_now = timing is not None and self._cpu_row >= 0 and self._cpu_sampled
+        cpu0 = time.thread_time() if cpu_now else 0.0
         n = self._layout.n_joints
         cws = self._enable if controlwords is None else [int(c) for c in controlwords]
         taus = tau_m_nm.tolist() if isinstance(tau_m_nm, np.ndarray) and tau_m_nm.ndim == 1 \
@@ -451,7 +461,8 @@ class CyclicExchange:
         # while the drives work on their answer: off the path from the TPDOs to the RPDOs and
         # off the path to the next tick
         if timing is not None and self._cpu_row >= 0:
-            timing.cpu_s[self._cpu_row] += time.thread_time() - cpu0
+            if cpu_now:
+                timing.cpu_s[self._cpu_row] += time.thread_time() - cpu0
             timing.rpdo_after_sync_s[self._cpu_row] = self._clock() - self._t_prev_sync  # type: ignore[operator]
             self._cpu_row = -1
 

@@ -3,7 +3,8 @@
 One row per cycle: how late the SYNC left after its tick (realtime), how long after the SYNC the
 last TPDO of the cycle came (NaN where one was missing) and the RPDOs left, and the CPU time of the master's own
 work in the cycle (``time.thread_time`` around the SYNC, the collection and decode, and around
-the RPDO encode and send; the wait for the tick and the controller are not in it). Writing a row
+the RPDO encode and send; the wait for the tick and the controller are not in it), sampled on
+every eighth cycle. Writing a row
 is a few float stores: nothing is allocated in the cyclic phase, and a run longer than the
 capacity stops recording (``dropped`` counts the cycles not kept) instead of growing a list.
 """
@@ -30,7 +31,9 @@ class CycleTiming:
         tpdo_after_sync_s: the last TPDO of the cycle after its SYNC (NaN: incomplete cycle).
         rpdo_after_sync_s: the cycle's RPDOs sent after its SYNC (the path through the controller:
             past the period, the next SYNC is late).
-        cpu_s: CPU time of the master's work in the cycle.
+        cpu_s: CPU time of the master's work in the cycle, on every ``CPU_EVERY``-th cycle
+            (``hilbridge.master.cycle``; NaN in the others: reading a thread's CPU clock is a
+            system call, and four a cycle cost more than the work they measure).
         n: rows written.
         dropped: cycles past the capacity (not kept).
     """

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from hilbridge.errors import BusTimeoutError
-from hilbridge.master.cycle import ClockMode, CyclicExchange
+from hilbridge.master.cycle import CPU_EVERY, ClockMode, CyclicExchange
 from hilbridge.master.layout import make_layout
 from hilbridge.master.network import Network
 from hilbridge.rt import measure_floor, wait_until
@@ -189,6 +189,9 @@ def test_timing_rows_preallocated_and_bounded(rig):
     assert np.isfinite(timing.sync_late_s).all() and (timing.sync_late_s >= 0).all()
     assert math.isnan(timing.tpdo_after_sync_s[2])  # the incomplete cycle has no arrival time
     assert np.isfinite(timing.tpdo_after_sync_s[[0, 1, 3]]).all()
+    # the CPU time on every CPU_EVERY-th cycle (the first is one), NaN in the others
+    assert [math.isfinite(c) for c in timing.cpu_s] == [k % CPU_EVERY == 0 for k in range(4)]
+    assert timing.cpu_s[0] >= 0 and np.isfinite(timing.rpdo_after_sync_s).all()
     summary = timing.summary()
     assert summary["cycles_timed"] == 4 and summary["cycles_not_timed"] == 2
     assert summary["sync_late_us"]["max"] < 10  # within a few reads of the fake clock
