@@ -10,15 +10,17 @@ final counters are printed.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import signal
 import sys
 import threading
 import time
+from collections.abc import Callable
 
 import can
 
 from hilbridge import version_line
-from hilbridge import rt
+from hilbridge import rerunio, rt
 from hilbridge.busopen import (OneLineErrorParser, add_bus_arguments, debug_wanted, one_line_warnings, open_bus,
                               report_error, settings_from_namespace)
 
@@ -61,15 +63,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--status-s", type=float, default=5.0, help="print counters every this many seconds (0: never)")
     p.add_argument("--ready-file", help="write this file once the drives are on the bus (for scripts)")
     rt.add_realtime_arguments(p)  # give the master the other CPU (hilbridge run --cpu)
+    rerunio.add_arguments(p, default_save=False)  # the drive side (firmware_sim.telemetry, docs/telemetry.md)
     add_bus_arguments(p)
     return p
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, *, wrap_bus: Callable[[can.BusABC], can.BusABC] | None = None) -> int:
+    """``wrap_bus``: applied to the opened bus (a fault-injecting wrapper of the robustness
+    campaign, ``hilbridge.conformance.faulty_sim``); the wrapper is shut down at the end."""
     args = build_parser().parse_args(argv)
     one_line_warnings("firmware-sim")
     try:
-        return _run(args)
+        return _run(args, wrap_bus)
     except KeyboardInterrupt:  # before the drives are up (the signal handlers stop them after)
         print("firmware-sim: interrupted before the drives were on the bus", file=sys.stderr)
         return 130
@@ -77,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
         return report_error("firmware-sim", err, debug_wanted(args))
 
 
-def _run(args: argparse.Namespace) -> int:
+def _run(args: argparse.Namespace, wrap_bus: Callable[[can.BusABC], can.BusABC] | None = None) -> int:
     from firmware_sim.physics import build_plant
     from hilbridge.config import load_config
     from hilbridge.trajectory import make_trajectory
@@ -92,6 +97,8 @@ def _run(args: argparse.Namespace) -> int:
     plant = build_plant(cfg, robot=robot)
     plant.reset_at_rest(start)
     bus = open_bus(settings)
+    if wrap_bus is not None:
+        bus = wrap_bus(bus)
     if settings.interface == "virtual":
         print("firmware-sim: note: a virtual bus reaches only this process; give the bus of the master, "
               "e.g. --interface socketcan --channel vcan0", file=sys.stderr)
@@ -104,13 +111,24 @@ def _run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, on_signal)
     host_cls = _make_host_class()
     clock = args.clock or cfg.bus.clock
+    mode, target = rerunio.parse_choice(args.rerun, out_dir=".", default_save=False)
+    tel: contextlib.AbstractContextManager = contextlib.nullcontext(None)
+    if mode != "off":  # imported only when asked: the first import of rerun takes seconds
+        from firmware_sim.telemetry import DriveTelemetry, recording_host
+
+        host_cls = recording_host(host_cls)
+        tel = DriveTelemetry(mode, target, node_ids=tuple(cfg.node_ids), period_s=cfg.control.period_s,
+                             joint_names=tuple(j.name for j in cfg.robot.joints))
     t0 = time.monotonic()
     try:
         # tick_s: heartbeats and timeouts are checked every 10 ms (their times are >= 100 ms); a finer
         # tick only costs context switches, which are expensive under User-Mode Linux
         host = host_cls(bus, plant, cfg.node_ids, cfg.control.period_s, clock=clock, tick_s=0.01,
                         reset_plant=lambda: plant.reset_at_rest(start))
-        with host:
+        with tel as telemetry, host:
+            if telemetry is not None and telemetry.rec is not None:
+                host.recorder = telemetry.recorder
+                telemetry.start()
             print(f"firmware-sim: {len(cfg.node_ids)} drives (nodes {list(cfg.node_ids)}) of {cfg.robot.name} on "
                   f"{settings.describe()}, {clock} clock, period {cfg.control.period_s * 1e3:g} ms"
                   + (f" ({', '.join(applied)})" if applied else ""),

@@ -15,8 +15,9 @@ from typing import Literal, get_args
 
 from hilbridge.configio import build, read_yaml
 from hilbridge.errors import ConfigError, ProtocolError
-from hilbridge.protocol import busload, pdo
+from hilbridge.protocol import busload, pdo, profile
 from hilbridge.protocol.pdo import NodePdos
+from hilbridge.protocol.profile import DriveBinding
 from hilbridge.resources import package_path
 
 Vec3 = tuple[float, float, float]
@@ -286,6 +287,20 @@ class ExperimentConfig:
 
 
 @dataclass(frozen=True)
+class DriveConfig:
+    """The drive type of one node where it differs from ``bus.drive_profile``."""
+
+    node_id: int
+    """The node (one of ``bus.node_ids``)."""
+    profile: str = "ours"
+    """A shipped drive profile (``ours``, ``generic_cia402``) or the path of a profile file (YAML,
+    relative to the config file): which object of the drive's EDS carries each signal, and its
+    scale (docs/drives.md)."""
+    eds: str = ""
+    """The drive's EDS (relative to the config file); empty: the profile's own EDS."""
+
+
+@dataclass(frozen=True)
 class NodePdoConfig:
     """The TPDOs of one node where it differs from ``bus.pdo.tpdos``."""
 
@@ -373,6 +388,15 @@ class BusConfig:
     stalls of 0.2-0.25 s were measured on shared machines (a consumer time of 0.4 s stopped runs
     there with HEARTBEAT_LOST); a real cell may want it shorter. Must exceed the period."""
     pdo: PdoLayoutConfig = field(default_factory=PdoLayoutConfig)
+    drive_profile: str = "ours"
+    """The drive profile of every node not in ``drives``: a shipped one (``ours``, the hilbridge
+    joint; ``generic_cia402``, standard CiA 402 objects, no torque sensor) or the path of a
+    profile file (relative to the config file). Checked against the EDS on load."""
+    drive_eds: str = ""
+    """The EDS of every node not in ``drives`` (relative to the config file); empty: the
+    profile's own EDS."""
+    drives: tuple[DriveConfig, ...] = ()
+    """Per node, a drive profile and EDS other than ``drive_profile`` / ``drive_eds``."""
 
     def _validate(self) -> None:
         for nid in self.node_ids:
@@ -394,6 +418,40 @@ class BusConfig:
 
 
 @dataclass(frozen=True)
+class PlausibilityConfig:
+    """Plausibility checks of the drives' sensors, all off by default (their bounds depend on
+    the robot and its sensors; ``docs/robustness.md`` gives the residuals measured with the
+    bundled configs). See ``hilbridge/master/plausibility.py``."""
+
+    link_speed_limit_rad_per_s: int = 0
+    """The drives' own link-encoder check, written to 0x2040 at bring-up: a link position that
+    moves faster than this between two SYNCs is a fault (EMCY 0x7305); 0: off."""
+    deflection_limit_rad: float = 0.0
+    """The drives' own link-encoder check, written to 0x2041 at bring-up (which holds whole mrad:
+    rounded to the nearest, at least 1): a joint deflection |motor - link position| beyond this is
+    a fault (EMCY 0x7305); 0: off."""
+    torque_residual_limit_nm: float = 0.0
+    """The master's joint-torque check: |measured torque - K (theta - q) - D (deflection rate)|
+    beyond this in ``torque_residual_cycles`` consecutive cycles stops the run naming the joint
+    (the drives are left safe); 0: off. Set it above the residual's own peak from the sensors'
+    resolution and noise: 0.964 N m with lwr2.yaml ('python -m hilbridge.conformance.robustness
+    --residuals out/demo/signals.npz' after tools/demo)."""
+    torque_residual_cycles: int = 3
+    """Consecutive cycles beyond ``torque_residual_limit_nm`` that stop the run."""
+
+    def _validate(self) -> None:
+        if not 0 <= self.link_speed_limit_rad_per_s <= 0xFFFFFFFF:
+            raise ValueError(f"link_speed_limit_rad_per_s must be in 0..4294967295 (0x2040, UNSIGNED32), "
+                             f"got {self.link_speed_limit_rad_per_s}")
+        if not 0 <= self.deflection_limit_rad <= 4e6:
+            raise ValueError(f"deflection_limit_rad must be in 0..4e6 (0x2041, UNSIGNED32 mrad), "
+                             f"got {self.deflection_limit_rad}")
+        _nonnegative("torque_residual_limit_nm", self.torque_residual_limit_nm)
+        if self.torque_residual_cycles < 1:
+            raise ValueError(f"torque_residual_cycles must be >= 1, got {self.torque_residual_cycles}")
+
+
+@dataclass(frozen=True)
 class HilConfig:
     robot: RobotConfig
     load: LoadConfig
@@ -403,6 +461,7 @@ class HilConfig:
     trajectory: TrajectoryConfig = field(default_factory=TrajectoryConfig)
     experiment: ExperimentConfig = field(default_factory=ExperimentConfig)
     bus: BusConfig = field(default_factory=BusConfig)
+    plausibility: PlausibilityConfig = field(default_factory=PlausibilityConfig)
     source_path: str = field(default="", metadata={"internal": True})
     """The file this was loaded from (set by the loader, not a key of the file; resolves relative
     paths such as the URDF)."""
@@ -453,10 +512,44 @@ class HilConfig:
             per_node = {nid: p.tpdos for nid in self.node_ids}
         for node in p.nodes:
             per_node[node.node_id] = node.tpdos
-        return pdo.layout(self.node_ids, per_node, shared_rpdo=p.shared_rpdo)
+        return pdo.layout(self.node_ids, per_node, shared_rpdo=p.shared_rpdo, bindings=self.drive_bindings())
+
+    def drive_bindings(self) -> dict[int, DriveBinding]:
+        """Per node id, its drive profile checked against its EDS (validated on load)."""
+        base = str(Path(self.source_path).resolve().parent) if self.source_path else ""
+        per_node = {d.node_id: (d.profile, d.eds) for d in self.bus.drives}
+        out = {}
+        for n in self.node_ids:
+            name, eds = per_node.get(n, (self.bus.drive_profile, self.bus.drive_eds))
+            eds_path = str(Path(base) / eds) if eds and base and not Path(eds).is_absolute() else eds
+            try:
+                out[n] = profile.binding(name, n, eds_path, base)
+            except ProtocolError as err:
+                err.node_id = n  # type: ignore[attr-defined]  # which bus.drives entry (the check on load)
+                raise
+        return out
+
+    def torque_sensors(self) -> tuple[bool, ...]:
+        """Per joint, whether its drive measures the joint torque (else the controller estimates it)."""
+        b = self.drive_bindings()
+        return tuple(b[n].profile.torque_sensor for n in self.node_ids)
 
     def _validate_pdo_layout(self) -> None:
         p = self.bus.pdo
+        seen: set[int] = set()
+        for k, d in enumerate(self.bus.drives):
+            if d.node_id not in self.node_ids:
+                raise ConfigError(f"node {d.node_id} is not one of the joints' nodes {list(self.node_ids)}",
+                                  path=self.source_path, key=f"bus.drives[{k}].node_id")
+            if d.node_id in seen:
+                raise ConfigError(f"node {d.node_id} given twice", path=self.source_path, key=f"bus.drives[{k}].node_id")
+            seen.add(d.node_id)
+        try:
+            self.drive_bindings()
+        except ProtocolError as err:
+            bad = next((k for k, d in enumerate(self.bus.drives) if getattr(err, "node_id", None) == d.node_id), None)
+            raise ConfigError(str(err), path=self.source_path,
+                              key=f"bus.drives[{bad}]" if bad is not None else "bus.drive_profile") from err
         for k, node in enumerate(p.nodes):
             if node.node_id not in self.node_ids:
                 raise ConfigError(f"node {node.node_id} is not one of the joints' nodes {list(self.node_ids)}",

@@ -15,11 +15,12 @@ from dataclasses import dataclass, field
 
 import can
 
-from hilbridge.errors import HilbridgeError, SdoAbortError, without_node
+from hilbridge.errors import HilbridgeError, without_node
 from hilbridge.protocol import codec
 from hilbridge.protocol.cia402 import Command
 from hilbridge.protocol.constants import OD_CONSUMER_HEARTBEAT, OD_CONTROLWORD, NmtCommand
 from hilbridge.protocol.pdo import NodePdos
+from hilbridge.protocol.profile import DriveBinding
 from hilbridge.rt import DEFAULT_SPIN_S
 from hilbridge.signals import DriveCommands, DriveMeasurements
 
@@ -29,6 +30,7 @@ from .emcy import EmcyConsumer
 from .layout import CycleLayout, make_layout
 from .network import Network
 from .nmt import NmtMaster
+from .plausibility import TorqueMonitor, TorquePlausibility
 from .recording import FrameRecorder
 from .sdo_client import SdoClient
 
@@ -68,6 +70,10 @@ class MasterConfig:
     poll_cycle: bool = True
     pdo_layout: Mapping[int, NodePdos] | None = None
     """The PDO layout to configure, per node (``HilConfig.pdo_layout()``); None: the default layout."""
+    drive_bindings: Mapping[int, DriveBinding] | None = None
+    """Per node, its drive profile on its EDS (``HilConfig.drive_bindings()``); None: the hilbridge joint."""
+    torque_plausibility: TorquePlausibility | None = None
+    """The joint-torque sensor check of every cycle (:mod:`.plausibility`); None: off."""
 
 
 @dataclass(slots=True)
@@ -94,17 +100,21 @@ class Master:
     def __init__(self, bus: can.BusABC, config: MasterConfig, *, log_path: str | os.PathLike[str] | None = None):
         self.config = config
         self.node_ids = tuple(config.bringup.node_ids)
-        self.layout: CycleLayout = make_layout(self.node_ids, config.pdo_layout)
+        self.layout: CycleLayout = make_layout(self.node_ids, config.pdo_layout, bindings=config.drive_bindings)
         recorder = FrameRecorder(log_path) if log_path is not None else None
         self.network = Network(bus, recorder=recorder)
         self.nmt = NmtMaster(self.network, self.node_ids)
         self.emcy = EmcyConsumer(self.network, self.node_ids)
-        self.sdos = {n: SdoClient(self.network, n, timeout_s=config.sdo_timeout_s) for n in self.node_ids}
+        bindings = config.drive_bindings or {}
+        self.sdos = {n: SdoClient(self.network, n, timeout_s=config.sdo_timeout_s,
+                                  dictionary=bindings[n].dictionary if n in bindings else None) for n in self.node_ids}
         self.cycle = CyclicExchange(
             self.network, self.layout, period_s=config.period_s, mode=config.mode, emcy=self.emcy,
             deadline_s=config.deadline_s, max_consecutive_misses=config.max_consecutive_misses,
             max_stale_s=config.max_stale_s, spin_s=config.spin_s,
         )
+        if config.torque_plausibility is not None:
+            self.cycle.plausibility = TorqueMonitor(config.torque_plausibility, self.node_ids, config.period_s)
         self.report = BringUpReport()
         self.shutdown_report: ShutdownReport | None = None
 
@@ -125,7 +135,8 @@ class Master:
     def bring_up(self) -> BringUpReport:
         """Discover, check, configure, start and enable every drive (see :mod:`.bringup`)."""
         self.network.start()
-        report = bring_up(self.nmt, self.sdos, self.layout.nodes, self.config.bringup, self.report)
+        report = bring_up(self.nmt, self.sdos, self.layout.nodes, self.config.bringup, self.report,
+                          bindings=self.layout.bindings)
         self._scale_from_drives()
         return report
 
@@ -133,8 +144,10 @@ class Master:
         # signals scaled per mille of a rated value (0x6078 of 0x6075) use the drive's own value
         rated = {(n, key): float(self.sdos[n].read(*key))
                  for n, keys in self.layout.rated_objects().items() for key in keys}
-        if rated:
-            self.layout = make_layout(self.node_ids, self.layout.nodes, rated=rated)
+        # the PDOs bring-up found in force where a drive refused the asked ones (fixed mappings)
+        nodes = {**self.layout.nodes, **self.report.pdos}
+        if rated or nodes != dict(self.layout.nodes):
+            self.layout = make_layout(self.node_ids, nodes, rated=rated, bindings=self.layout.bindings)
             self.cycle.layout = self.layout
 
     # --- cycle (delegates) ----------------------------------------------------------------------
@@ -214,15 +227,17 @@ class Master:
         for n in nodes:
             sdo = self.sdos[n]
             sdo.timeout_s = self.config.shutdown_sdo_timeout_s
-            try:
-                sdo.write(OD_CONTROLWORD, 0, Command.QUICK_STOP)
-                sdo.write(OD_CONTROLWORD, 0, Command.DISABLE_VOLTAGE)
-                # the master heartbeat stops with us: disarm the consumer so the drive does not fault on it
-                sdo.write(OD_CONSUMER_HEARTBEAT, 1, 0)
-            except SdoAbortError as exc:
-                rep.problems.append(f"node {n}: {without_node(exc, n)}")
-            except (HilbridgeError, can.CanError) as exc:
-                rep.problems.append(f"node {n}: {without_node(exc, n)}")
+            # each step on its own: a write answered later than the short timeout (a busy or slow
+            # drive carries it out all the same) must not skip the next ones, least of all the
+            # disarming of the consumer of the master heartbeat, which stops with us (else the
+            # drive faults on it after the run); a dead node costs one timeout per step
+            steps = ((OD_CONTROLWORD, 0, Command.QUICK_STOP), (OD_CONTROLWORD, 0, Command.DISABLE_VOLTAGE),
+                     (OD_CONSUMER_HEARTBEAT, 1, 0))
+            for index, sub, value in steps:
+                try:
+                    sdo.write(index, sub, value)
+                except (HilbridgeError, can.CanError) as exc:
+                    rep.problems.append(f"node {n}: {without_node(exc, n)}")
         for n in nodes:
             try:
                 self.nmt.command(NmtCommand.PRE_OPERATIONAL, n)

@@ -9,108 +9,17 @@ change, as :class:`rerun.StateChange`.
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Mapping, Sequence
 
 import numpy as np
-import pyarrow as pa
 import rerun as rr
 
 from hilbridge.protocol.cia402 import state_from_statusword
-from hilbridge.protocol.constants import Cia402State, NmtState
 from hilbridge.errors import ProtocolError
+from hilbridge.rerunarrow import Block, index_columns
+from hilbridge.rerunio import nmt_name, state_name
 
 from . import entities as ent
-
-
-def index_columns(cycles: np.ndarray, period_s: float) -> list[rr.TimeColumn]:
-    """The ``cycle`` and ``time`` (cycle x period, s) timelines of a block, for ``send_columns``."""
-    cycles = np.asarray(cycles, dtype=np.int64)
-    return [rr.TimeColumn(ent.CYCLE, sequence=cycles), rr.TimeColumn(ent.TIME, duration=_nanos(cycles, period_s))]
-
-
-def _nanos(cycles: np.ndarray, period_s: float) -> np.ndarray:
-    return np.round(cycles * (period_s * 1e9)).astype("timedelta64[ns]")
-
-
-_INDEX_FIELDS = [pa.field(ent.CYCLE, pa.int64(), metadata={b"rerun:kind": b"index", b"rerun:index_name": b"cycle"}),
-                 pa.field(ent.TIME, pa.duration("ns"), metadata={b"rerun:kind": b"index", b"rerun:index_name": b"time"})]
-
-
-@functools.lru_cache(maxsize=4096)
-def _scalar_field(path: str) -> pa.Field:
-    # the metadata rr.Scalars.columns gives its column (read back from an .rrd of send_columns)
-    return pa.field(f"/{path}:Scalars:scalars", pa.list_(pa.float64()), metadata={
-        b"rerun:entity_path": f"/{path}".encode(), b"rerun:kind": b"data", b"rerun:archetype": b"rerun.archetypes.Scalars",
-        b"rerun:component": b"Scalars:scalars", b"rerun:component_type": b"rerun.components.Scalar"})
-
-
-# rerun's types for them: fixed-size lists of non-null float32
-_VEC3 = pa.list_(pa.field("item", pa.float32(), nullable=False), 3)
-_QUAT = pa.list_(pa.field("item", pa.float32(), nullable=False), 4)
-
-
-def _transform_field(path: str, name: str, kind: str, value_type: pa.DataType) -> pa.Field:
-    return pa.field(f"/{path}:Transform3D:{name}", pa.list_(value_type), metadata={
-        b"rerun:entity_path": f"/{path}".encode(), b"rerun:kind": b"data", b"rerun:archetype": b"rerun.archetypes.Transform3D",
-        b"rerun:component": f"Transform3D:{name}".encode(), b"rerun:component_type": f"rerun.components.{kind}".encode()})
-
-
-class Block:
-    """The scalars of many entities over the same cycles, sent as one Arrow record batch.
-
-    One ``send_record_batch`` for the whole block (rerun splits it into one chunk per entity)
-    instead of one ``send_columns`` per entity: the fixed cost of a call into rerun, about
-    0.3 ms, is paid once per flush instead of once per entity (docs/telemetry.md).
-    """
-
-    def __init__(self, cycles: np.ndarray, period_s: float):
-        self.cycles = np.asarray(cycles, dtype=np.int64)
-        self.period_s = period_s
-        self._fields: list[pa.Field] = []
-        self._arrays: list[pa.Array] = []
-        self._offsets: dict[int, pa.Array] = {}  # per width: the list offsets of this block's rows
-
-    def __len__(self) -> int:
-        return len(self.cycles)
-
-    def scalars(self, path: str, values: np.ndarray) -> None:
-        """``values`` (rows,) or (rows, width): the series of ``path``, one row per cycle."""
-        v = np.ascontiguousarray(values, dtype=np.float64)
-        rows = len(self.cycles)
-        width = 1 if v.ndim == 1 else v.shape[1]
-        if v.shape[0] != rows:
-            raise ValueError(f"{path}: {v.shape[0]} rows for {rows} cycles")
-        offsets = self._offsets.get(width)
-        if offsets is None:
-            offsets = self._offsets[width] = pa.array(np.arange(0, rows * width + 1, width, dtype=np.int32))
-        self._fields.append(_scalar_field(path))
-        self._arrays.append(pa.ListArray.from_arrays(offsets, pa.array(v.reshape(-1))))
-
-    def transforms(self, path: str, translation: np.ndarray, quaternion: np.ndarray, parent: str, child: str) -> None:
-        """A ``Transform3D`` per cycle: translation (3,) (m, the same every row), quaternions
-        (rows, 4) (x, y, z, w), from frame ``parent`` to ``child`` (the columns rr.Transform3D.columns makes)."""
-        rows = len(self.cycles)
-        if quaternion.shape != (rows, 4):
-            raise ValueError(f"{path}: quaternions {quaternion.shape} for {rows} cycles")
-        one = pa.array(np.arange(rows + 1, dtype=np.int32))
-        t = pa.FixedSizeListArray.from_arrays(pa.array(np.tile(np.asarray(translation, dtype=np.float32), rows)),
-                                              type=_VEC3)
-        q = pa.FixedSizeListArray.from_arrays(pa.array(np.ascontiguousarray(quaternion, dtype=np.float32).reshape(-1)),
-                                              type=_QUAT)
-        for name, values, kind in (("translation", t, "Translation3D"), ("quaternion", q, "RotationQuat"),
-                                   ("parent_frame", pa.array([parent] * rows), "TransformFrameId"),
-                                   ("child_frame", pa.array([child] * rows), "TransformFrameId")):
-            self._fields.append(_transform_field(path, name, kind, values.type))
-            self._arrays.append(pa.ListArray.from_arrays(one, values))
-
-    def send(self, rec: rr.RecordingStream) -> None:
-        if not self._arrays or not len(self.cycles):
-            return
-        index = [pa.array(self.cycles), pa.array(_nanos(self.cycles, self.period_s))]
-        batch = pa.RecordBatch.from_arrays(index + self._arrays, schema=pa.schema(_INDEX_FIELDS + self._fields))
-        rec.send_record_batch(batch)
-        self._fields, self._arrays = [], []
 
 
 def log_series_names(rec: rr.RecordingStream, law: str, joint_names: Sequence[str],
@@ -150,25 +59,14 @@ def add_adaptation(block: Block, law: str, params: Sequence[str], p_hat: np.ndar
         block.scalars(ent.adaptation(law, "adapting"), adapting.astype(np.float64))
 
 
-_STATE_NAMES = {s: s.name.replace("_", " ").lower() for s in Cia402State}
-_NMT_NAMES = {s: s.name.replace("_", "-").lower() for s in NmtState}
-
-
 def cia402_name(word: int) -> str | None:
     """The CiA 402 state a statusword reports (None: stale, -1, or a word of no state)."""
     if word < 0:
         return None
     try:
-        return _STATE_NAMES[state_from_statusword(int(word))]
+        return state_name(state_from_statusword(int(word)))
     except ProtocolError:
         return f"statusword 0x{int(word):04X}"
-
-
-def nmt_name(state: int) -> str:
-    try:
-        return _NMT_NAMES[NmtState(state)]
-    except ValueError:
-        return f"NMT 0x{state:02X}"
 
 
 def send_drive_states(rec: rr.RecordingStream, law: str, node_ids: Sequence[int], cycles: np.ndarray,

@@ -29,7 +29,7 @@ from hilbridge.errors import ConfigError, ProtocolError
 from hilbridge.master.emcy import EmcyRecord
 from hilbridge.master.layout import make_layout
 from hilbridge.master.replay import ReplayedRun, replay
-from hilbridge.master.replay import _has_directions  # replay's rule for what a SYNC is, not a copy of it
+from hilbridge.master.replay import has_directions  # replay's rule for what a SYNC is, not a copy of it
 from hilbridge.protocol import codec
 from hilbridge.protocol.constants import COB_SYNC, FunctionCode, describe
 from hilbridge.protocol.frames import Frame
@@ -37,7 +37,7 @@ from hilbridge.signals import DriveMeasurements
 
 from . import columns as col
 from . import entities as ent
-from .options import TelemetrySession, parse_choice, say
+from .options import TelemetrySession, open_stream, parse_choice, say
 from .robot3d import robot3d_for
 
 #: rows sent to rerun at a time (the viewer gets a long log in pieces, not in one message)
@@ -93,16 +93,8 @@ def _law_of(log: Path, law: str | None) -> str | None:
 
 
 def _stream(session: TelemetrySession, name: str) -> Any:
-    import rerun as rr
-
-    spec = session.spec
-    assert spec is not None
-    rec = rr.RecordingStream(spec.application_id, recording_id=spec.recording_id, send_properties=False)
-    if spec.mode == "save":
-        rec.save(Path(spec.target) / f"{name}.rrd")
-    else:
-        rec.connect_grpc(spec.target)
-    return rec
+    assert session.spec is not None
+    return open_stream(session.spec, name)
 
 
 def recompute(cfg: Any, robot: Any, law: str, traj: Any, run: ReplayedRun) -> dict[str, np.ndarray]:
@@ -187,7 +179,7 @@ def _bus_timing(log: Path, n_cycles: int) -> dict[str, Any]:
     events: list[tuple[int, str, str]] = []
     nmt: list[tuple[int, int, str]] = []
     k = -1
-    directions = _has_directions(log)  # replay's rule: a SYNC is one the master sent, where the log says so
+    directions = has_directions(log)  # replay's rule: a SYNC is one the master sent, where the log says so
     for msg in can.LogReader(os.fspath(log)):
         if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
             continue
