@@ -156,6 +156,8 @@ class DriveHost:
         # until the next SYNC; otherwise it falls under gravity with zero torque during bring-up
         self.hold_until_sync = hold_until_sync
         self._plant_held = False
+        # realtime: the joints' sample read right after the last plant step, for the next SYNC
+        self._presample: list[dict[str, float]] | None = None
         self._next_inline_tick_s = 0.0  # lockstep, inline delivery: when _on_inline runs tick() next
         self.faults = FaultHooks(self.node_ids, self._source_of, wake=self._wake.set)
         # udp_multicast hands every sender its own frames back: recognised and dropped uncounted
@@ -203,6 +205,7 @@ class DriveHost:
             t.join(timeout=2.0)
         self._threads.clear()
         self._plant_t0_s = None
+        self._presample = None
         self.faults.discard_held()
 
     def tick(self, now_s: float | None = None) -> None:
@@ -354,13 +357,18 @@ class DriveHost:
             self._plant_t0_s, self._plant_k = now - 0.5 * self.period_s, 1
             self._plant_held = False
         samples: list[JointSample | None] = [None] * len(self.node_ids)
-        try:
-            with self._plant_lock:
-                m = self.plant.sense()
-            samples[:] = joint_samples(m, len(self.node_ids))
-        except Exception as err:  # noqa: BLE001 - a broken plant is a drive hardware fault, not a crash
-            self.counters.plant_errors += 1
-            self._error(f"plant.sense() failed: {err!r}")
+        with self._plant_lock:
+            pre, self._presample = self._presample, None
+        if pre is not None:  # realtime: sampled right after the last step (see _advance_plant)
+            samples[:] = pre
+        else:
+            try:
+                with self._plant_lock:
+                    m = self.plant.sense()
+                samples[:] = joint_samples(m, len(self.node_ids))
+            except Exception as err:  # noqa: BLE001 - a broken plant is a drive hardware fault, not a crash
+                self.counters.plant_errors += 1
+                self._error(f"plant.sense() failed: {err!r}")
         for j, n in enumerate(self.node_ids):
             node = self.nodes[n]
             try:
@@ -414,16 +422,30 @@ class DriveHost:
                     self._send_now(self.faults.release(now))
 
     def _advance_plant(self) -> None:
+        # Realtime: the sensors are read right after the step, not at the SYNC. The plant does not
+        # move between its steps, which fall half a period off the SYNCs, so this is the state of
+        # the next SYNC's instant, and reading it here takes the sensor models and the sample's
+        # conversion off the path from the SYNC to the TPDOs. A step after it replaces it; a SYNC
+        # finding none (the first after a hold, a failed read) reads the sensors itself.
         try:
             with self._plant_lock:
+                self._presample = None
                 self.plant.advance(self._tau.copy(), self.period_s)
         except Exception as err:  # noqa: BLE001
             self.counters.plant_errors += 1
             self._error(f"plant.advance() failed: {err!r}")
+            return
+        try:
+            with self._plant_lock:
+                self._presample = joint_samples(self.plant.sense(), len(self.node_ids))
+        except Exception:  # noqa: BLE001 - the SYNC reads the sensors itself and reports the failure
+            pass
 
     def hold_plant(self) -> None:
         """Realtime: hold the plant at rest until the next SYNC (brakes on: what a reset of the
         drives means for the arm). A no-op in lockstep, where the plant moves only on SYNC."""
+        with self._plant_lock:
+            self._presample = None  # the plant was reset or is held: the next SYNC reads the sensors
         if self.clock == "realtime" and self.hold_until_sync:
             self._plant_held = True
 
