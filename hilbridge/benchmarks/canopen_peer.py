@@ -229,23 +229,7 @@ def run_theirs(channel: str, port: int, cycles: int, warmup: int, *, timeout_s: 
     network = canopen.Network()
     network.connect(interface="udp_multicast", channel=channel, port=port)
     try:
-        nodes = [network.add_node(n, str(DEFAULT_EDS_PATH)) for n in cfg.node_ids]
-        for node in nodes:  # the physical scaling, as an EDS Factor would give it
-            od = node.object_dictionary
-            for s in signal_table.SIGNALS:
-                var = od[s.index]
-                if not s.integer and s.rated_by is None and isinstance(var, canopen.objectdictionary.ODVariable):
-                    var.factor = s.resolution
-        network.nmt.send_command(NmtCommand.RESET_NODE)  # all nodes: the emulator's plant restarts at rest
-        time.sleep(0.3)
-        limits = [float(j.torque_limit_nm) for j in cfg.robot.joints]
-        for node, limit in zip(nodes, limits):
-            _canopen_configure(node, limit, cfg.bus.heartbeat_period_s)
-        for node in nodes:
-            node.nmt.state = "OPERATIONAL"
-        for node in nodes:
-            _canopen_enable(node)
-
+        nodes = canopen_bring_up(network, cfg)
         cond = threading.Condition()
         got = [0]
 
@@ -289,14 +273,46 @@ def run_theirs(channel: str, port: int, cycles: int, warmup: int, *, timeout_s: 
 
         out = control_loop(cfg, sample, command, cycles, warmup)
         out["frames_per_cycle"] = 1 + len(tpdos) + len(rpdos)
-        for node in nodes:  # leave the drives safe, as ours does
-            with contextlib.suppress(Exception):
-                node.sdo["Controlword"].raw = Command.QUICK_STOP
-                node.sdo["Controlword"].raw = Command.DISABLE_VOLTAGE
-                node.nmt.state = "PRE-OPERATIONAL"
+        canopen_make_safe(nodes)
         return out
     finally:
         network.disconnect()
+
+
+def canopen_bring_up(network: Any, cfg: HilConfig) -> list[Any]:
+    """The canopen package's bring-up of the drives of ``cfg`` on ``network`` (a connected
+    ``canopen.Network``): a ``RemoteNode`` per drive from our EDS with the physical factors, NMT
+    reset node (the emulator's plant restarts at rest), the PDOs configured by SDO, operational,
+    CiA 402 enabled by SDO. Returns the nodes in joint order."""
+    import canopen
+
+    nodes = [network.add_node(n, str(DEFAULT_EDS_PATH)) for n in cfg.node_ids]
+    for node in nodes:  # the physical scaling, as an EDS Factor would give it
+        od = node.object_dictionary
+        for s in signal_table.SIGNALS:
+            var = od[s.index]
+            if not s.integer and s.rated_by is None and isinstance(var, canopen.objectdictionary.ODVariable):
+                var.factor = s.resolution
+    network.nmt.send_command(NmtCommand.RESET_NODE)  # all nodes: the emulator's plant restarts at rest
+    time.sleep(0.3)
+    limits = [float(j.torque_limit_nm) for j in cfg.robot.joints]
+    for node, limit in zip(nodes, limits):
+        _canopen_configure(node, limit, cfg.bus.heartbeat_period_s)
+    for node in nodes:
+        node.nmt.state = "OPERATIONAL"
+    for node in nodes:
+        _canopen_enable(node)
+    return nodes
+
+
+def canopen_make_safe(nodes: list[Any]) -> None:
+    """Leave the drives safe, as ours does: quick stop, disable voltage, pre-operational (by SDO
+    and NMT; errors ignored, this runs on the way out)."""
+    for node in nodes:
+        with contextlib.suppress(Exception):
+            node.sdo["Controlword"].raw = Command.QUICK_STOP
+            node.sdo["Controlword"].raw = Command.DISABLE_VOLTAGE
+            node.nmt.state = "PRE-OPERATIONAL"
 
 
 def _canopen_configure(node: Any, torque_limit_nm: float, heartbeat_s: float) -> None:

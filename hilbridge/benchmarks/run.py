@@ -9,6 +9,8 @@ Figures (µs unless the key says otherwise; medians, with p99 where a distributi
   1 kHz against the floor of this machine (:mod:`hilbridge.benchmarks.realtime`);
 - ``lockstep_cycles_per_s.*``, ``peer_canopen.*``: lockstep throughput and the canopen package as
   the master (:mod:`hilbridge.benchmarks.canopen_peer`);
+- ``peer_canopen_realtime.*``: the canopen package as the master in the real-time run, reported
+  beside ours (:mod:`hilbridge.benchmarks.canopen_realtime`);
 - ``telemetry_overhead_us`` and the telemetry thread's own CPU: what rerun telemetry costs the
   control loop (:mod:`hilbridge.benchmarks.telemetry`);
 - ``lockstep_cycles_per_s.socketcan``, ``realtime_1khz_vcan.*``: the two-process runs on real
@@ -48,7 +50,7 @@ OPEN_TARGETS = ("realtime_1khz.checks.completed", "realtime_1khz.checks.missed_v
                 "telemetry_overhead_pass")
 
 #: The parts, in the order they run (module of hilbridge.benchmarks).
-PARTS = ("controller", "physics", "realtime", "canopen_peer", "telemetry", "socketcan")
+PARTS = ("controller", "physics", "realtime", "canopen_peer", "canopen_realtime", "telemetry", "socketcan")
 
 
 def _checks(figures: dict[str, Any]) -> list[tuple[str, bool]]:
