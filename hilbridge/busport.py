@@ -84,8 +84,11 @@ class BusPort:
     def __init__(self, bus: can.BusABC):
         self.bus = bus
 
-    def recv(self, timeout_s: float | None) -> can.Message | None:
+    def recv(self, timeout_s: float | None, *, expect_wait: bool = False) -> can.Message | None:
         """The next frame, waiting up to ``timeout_s`` (0: do not wait; None: forever); None on timeout.
+
+        ``expect_wait``: the caller knows that nothing is likely to be there yet (a port whose
+        transport costs a system call per look then waits first instead of looking first).
 
         Raises: whatever the backend raises (python-can's ``CanOperationError`` and the like)."""
         return self.bus.recv(timeout_s)
@@ -213,9 +216,18 @@ class UdpMulticastPort(BusPort):
         weakref.finalize(self, tx.close)
         return tx, buf
 
-    def recv(self, timeout_s: float | None) -> can.Message | None:
+    def recv(self, timeout_s: float | None, *, expect_wait: bool = False) -> can.Message | None:
         sock, size = self._sock, self._max
         deadline = None
+        if expect_wait and (timeout_s is None or timeout_s > 0.0):
+            # wait before the first look: its receive would only have said 'nothing yet'
+            deadline = None if timeout_s is None else time.monotonic() + timeout_s
+            try:
+                ready, _, _ = select.select((sock,), (), (), timeout_s)
+            except OSError as exc:
+                raise can.CanOperationError(f"Failed to wait for IP/UDP socket: {exc}") from exc
+            if not ready:
+                return None
         while True:
             try:
                 raw = sock.recv(size, socket.MSG_DONTWAIT)
@@ -335,7 +347,7 @@ class VirtualPort(BusPort):
             _INLINE[self._queue] = handler
         self._inline = handler
 
-    def recv(self, timeout_s: float | None) -> can.Message | None:
+    def recv(self, timeout_s: float | None, *, expect_wait: bool = False) -> can.Message | None:
         bus = self.bus
         if not bus._open:  # noqa: SLF001 - python-can raises for a closed bus
             raise can.CanOperationError("Cannot operate on a closed bus")

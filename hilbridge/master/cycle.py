@@ -426,8 +426,10 @@ class CyclicExchange:
         poll = self.network.poll
         clock = self._clock
         expected = self._n_expected
+        first = True  # right after the SYNC the answers are rarely in yet: wait before looking
         while left > 0.0:
-            poll(left)
+            poll(left, expect_wait=first)
+            first = False
             if self._n_in == expected:
                 return
             left = t_end - clock()

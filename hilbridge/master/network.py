@@ -170,11 +170,12 @@ class Network:
         """The notifier thread is paused: frames are received only by :meth:`poll`."""
         return self._paused
 
-    def poll(self, timeout_s: float) -> bool:
+    def poll(self, timeout_s: float, *, expect_wait: bool = False) -> bool:
         """Receive at most one frame on the calling thread (wait up to ``timeout_s``) and dispatch it.
 
         Only while the thread is paused (see :meth:`pause_thread`). Returns whether a frame came.
         The frame is handled exactly as the notifier thread would (recording, counters, subscribers).
+        ``expect_wait``: nothing is likely to be there yet (:meth:`BusPort.recv`).
 
         Raises:
             BusError: ``bus.recv`` failed (now, or on the notifier thread before it was paused).
@@ -184,7 +185,7 @@ class Network:
         if self._bus_error is not None:
             self.raise_if_bus_error()
         try:
-            msg = self.port.recv(timeout_s)
+            msg = self.port.recv(timeout_s, expect_wait=expect_wait)
         except Exception as exc:  # noqa: BLE001 - whatever the backend raises, it is the bus failing
             self.counters.bus_errors += 1
             raise self._bus_error_of(exc) from exc

@@ -82,6 +82,16 @@ def test_port_timeouts(group_port):
         t0 = time.monotonic()
         assert port.recv(0.05) is None
         assert 0.04 <= time.monotonic() - t0 < 1.0
+        t0 = time.monotonic()
+        assert port.recv(0.05, expect_wait=True) is None  # waits first, the same timeout
+        assert 0.04 <= time.monotonic() - t0 < 1.0
+        b = _bus(group_port)
+        try:
+            b.send(can.Message(arbitration_id=0x181, data=b"\x07", is_extended_id=False))
+            m = port.recv(2.0, expect_wait=True)  # a frame already there: returned, not waited past
+            assert m is not None and (m.arbitration_id, bytes(m.data)) == (0x181, b"\x07")
+        finally:
+            b.shutdown()
     finally:
         a.shutdown()
     with pytest.raises(can.CanOperationError):
