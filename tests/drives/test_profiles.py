@@ -167,15 +167,16 @@ def test_generic_scaling_round_trips_byte_exact():
     (codec,) = [p.codec for p in layout.tpdos if p.cob_id == 0x181]
     raw = codec.codec.unpack(tp1)
     assert codec.codec.pack(raw) == tp1
+    # the fixed RPDO1's order: 0x6040, then 0x6071
     enc = encode_rpdos(layout, [-22.528, 5.632], [0x000F, 0x0006])  # -128 and 32 per mille of 176 N m
-    assert enc.frames[0x201] == (-128).to_bytes(2, "little", signed=True) + (0x000F).to_bytes(2, "little")
-    assert enc.frames[0x202] == (32).to_bytes(2, "little", signed=True) + (0x0006).to_bytes(2, "little")
-    # the drive's own order of the fixed RPDO (0x6040 first) encodes as the drive wants it
-    fixed = dataclasses.replace(layout.nodes[1], rpdos=(pdo.PdoConfig(0x201, pdo.PdoMapping((
-        pdo.MapEntry(0x6040, 0, 16), pdo.MapEntry(0x6071, 0, 16, True)))),))
-    layout2 = make_layout((1, 2), {**layout.nodes, 1: fixed}, bindings=b)
+    assert enc.frames[0x201] == (0x000F).to_bytes(2, "little") + (-128).to_bytes(2, "little", signed=True)
+    assert enc.frames[0x202] == (0x0006).to_bytes(2, "little") + (32).to_bytes(2, "little", signed=True)
+    # another order (a mapping kept from another drive) encodes as that drive wants it
+    other = dataclasses.replace(layout.nodes[1], rpdos=(pdo.PdoConfig(0x201, pdo.PdoMapping((
+        pdo.MapEntry(0x6071, 0, 16, True), pdo.MapEntry(0x6040, 0, 16)))),))
+    layout2 = make_layout((1, 2), {**layout.nodes, 1: other}, bindings=b)
     enc2 = encode_rpdos(layout2, [-22.528, 5.632], [0x000F, 0x0006])
-    assert enc2.frames[0x201] == (0x000F).to_bytes(2, "little") + (-128).to_bytes(2, "little", signed=True)
+    assert enc2.frames[0x201] == (-128).to_bytes(2, "little", signed=True) + (0x000F).to_bytes(2, "little")
 
 
 def test_scale_read_from_the_drive_changes_the_codec():
@@ -184,4 +185,35 @@ def test_scale_read_from_the_drive_changes_the_codec():
     layout = make_layout((1,), bindings=b, rated=rated)
     assert layout.rated_objects()[1] == b[1].scale_objects()
     enc = encode_rpdos(layout, [1.0], [0x0F])
-    assert enc.frames[0x201][:2] == (10).to_bytes(2, "little", signed=True)  # 1 N m = 10 per mille of 100 N m
+    assert enc.frames[0x201][2:] == (10).to_bytes(2, "little", signed=True)  # 1 N m = 10 per mille of 100 N m
+
+
+def test_fixed_tpdo_extras_are_skipped_by_the_master():
+    """A TPDO the drive keeps with an object of no profile signal (0x6077 beside 0x60E4:01): decoded, skipped."""
+    b = {1: profile.binding("generic_cia402", 1)}
+    nodes = pdo.layout((1,), bindings=b)
+    kept = pdo.PdoConfig(0x281, pdo.PdoMapping((pdo.MapEntry(0x6077, 0, 16, True), pdo.MapEntry(0x60E4, 1, 32, True))))
+    layout = make_layout((1,), {1: dataclasses.replace(nodes[1], tpdos=(nodes[1].tpdos[0], kept))}, bindings=b)
+    frames = {0x181: (1000).to_bytes(4, "little") + (0x27).to_bytes(2, "little"),
+              0x281: (-5).to_bytes(2, "little", signed=True) + (2**18).to_bytes(4, "little")}
+    meas = decode_tpdos(layout, frames).measurements
+    assert meas.link_position_rad[0] == 2**18 * 2 * math.pi / 2**20  # a quarter turn, after the skipped 16 bits
+    assert meas.statusword[0] == 0x27
+    # an RPDO with such an object is refused: the master would have to invent its value
+    bad = pdo.PdoConfig(0x201, pdo.PdoMapping((pdo.MapEntry(0x6060, 0, 8, True),) + nodes[1].rpdos[0].mapping.entries))
+    with pytest.raises(ProtocolError, match=r"0x201 maps 0x6060:00, which is not a signal of drive profile generic_cia402"):
+        make_layout((1,), {1: dataclasses.replace(nodes[1], rpdos=(bad,))}, bindings=b)
+
+
+def test_mixed_drives_share_no_rpdo(tmp_path):
+    """Node 1 ours, node 2 generic: the pair cannot share an RPDO (the generic EDS has no dummy
+    mapping), each gets its own; only joint 2's torque is estimated."""
+    cfg = load_config(config_with(tmp_path, drives=[{"node_id": 2, "profile": "generic_cia402"}],
+                                  pdo={"shared_rpdo": True}))
+    nodes = cfg.pdo_layout()
+    assert [(nodes[n].rpdos[0].cob_id, [e.index for e in nodes[n].rpdos[0].mapping.entries]) for n in (1, 2)] == [
+        (0x201, [0x2000, 0x6040]), (0x202, [0x6040, 0x6071])]
+    assert cfg.torque_sensors() == (True, False)
+    from hilbridge.control.laws import make_params
+    from hilbridge.model.robot import build_robot
+    assert make_params(cfg, build_robot(cfg), "nonadaptive").torque_sensor.tolist() == [True, False]
