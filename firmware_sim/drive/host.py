@@ -394,7 +394,9 @@ class DriveHost:
         recv, handle, stopped = self.port.recv, self._on_message, self._stop.is_set
         while not stopped():
             try:
-                msg = recv(_RX_TIMEOUT_S)
+                # wait before looking: the next frame is rarely there yet when one has just been
+                # handled (the RPDOs come long after the TPDOs, the SYNC long after the RPDOs)
+                msg = recv(_RX_TIMEOUT_S, expect_wait=True)
             except Exception as err:  # noqa: BLE001 - the drives outlive a bus error
                 self._error(f"receive error: {err!r}")
                 self._stop.wait(_RX_TIMEOUT_S)  # a bus that stays broken must not spin a core
