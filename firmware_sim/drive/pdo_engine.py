@@ -175,31 +175,25 @@ class PdoEngine:
     def _write(self, k: int, data: bytes) -> None:
         plan = self.plan()
         r = plan.rx[k]
+        st = self._store
         if r is not None and len(data) >= r.byte_length:
             direct = self._direct[k]
             if direct is None:
-                direct = self._direct[k] = _direct_write(self._store, r)
-            if direct:  # the usual mapping: cyclic objects only, stored without set()'s checks
-                values = self._store.values
-                cw_written = False
-                for key, v in zip(r.codec.keys, r.codec.unpack(data)):
-                    values[key] = v
-                    index = key[0]
-                    if index == OD_CONTROLWORD:
-                        cw_written = True
-                    elif index == OD_MOTOR_TORQUE_CMD or index == OD_TARGET_TORQUE:
-                        self._on_torque_command(index)
-                if cw_written:
-                    self._on_controlword()
-                return
-            pairs = r.unpack(data)
+                direct = self._direct[k] = _direct_write(st, r)
+            keys, raw = r.codec.keys, r.codec.unpack(data)
         else:  # disabled or remapped since it came in: the mapping in force now, as it is
-            mapping = pdo_rules.mapping_of(self._store, OD_RPDO_MAP + k)
-            pairs = [((e.index, e.sub), v) for e, v in zip(mapping.objects, pdo.unpack(mapping, data))]
+            direct = False
+            mapping = pdo_rules.mapping_of(st, OD_RPDO_MAP + k)
+            keys, raw = tuple((e.index, e.sub) for e in mapping.objects), pdo.unpack(mapping, data)
+        # the usual mapping (cyclic objects only) is stored without set()'s checks
+        values, put = st.values, st.set
         cw_written = False
-        st = self._store
-        for (index, sub), v in pairs:
-            st.set(index, sub, v)
+        for key, v in zip(keys, raw):
+            if direct:
+                values[key] = v
+            else:
+                put(key[0], key[1], v)
+            index = key[0]
             if index == OD_CONTROLWORD:
                 cw_written = True
             elif index == OD_MOTOR_TORQUE_CMD or index == OD_TARGET_TORQUE:

@@ -238,16 +238,11 @@ def run_theirs(channel: str, port: int, cycles: int, warmup: int, *, timeout_s: 
                 got[0] += 1
                 cond.notify()
 
-        tpdos = [node.tpdo[k] for node in nodes for k in (1, 2)]
+        pdos = CanopenPdos(nodes)
+        tpdos, rpdos = pdos.tpdos, pdos.rpdos
         for t in tpdos:
             t.add_callback(on_tpdo)
         want = len(tpdos)
-        variables = [[node.tpdo[k][name] for k, names in enumerate(_TPDO_NAMES, start=1) for name in names]
-                     for node in nodes]
-        rpdos = [node.rpdo[1] for node in nodes]
-        torque_vars = [r[_RPDO_NAMES[0]] for r in rpdos]
-        for r in rpdos:
-            r[_RPDO_NAMES[1]].raw = Command.ENABLE_OPERATION
         misses = [0]
 
         def sample() -> DriveMeasurements | None:
@@ -262,14 +257,10 @@ def run_theirs(channel: str, port: int, cycles: int, warmup: int, *, timeout_s: 
                     raise BusTimeoutError(f"canopen master: TPDOs missing in {misses[0]} consecutive cycles")
                 return None
             misses[0] = 0
-            values = np.array([[v.phys for v in per_node] for per_node in variables])  # joints x 5
-            return DriveMeasurements(**{name: values[:, i].astype(float) for i, name in enumerate(_MEASURED)},
-                                     statusword=values[:, 4].astype(float))
+            return pdos.measurements()
 
         def command(tau: np.ndarray) -> None:
-            for var, r, t in zip(torque_vars, rpdos, tau):
-                var.phys = float(t)
-                r.transmit()
+            pdos.send(tau)
 
         out = control_loop(cfg, sample, command, cycles, warmup)
         out["frames_per_cycle"] = 1 + len(tpdos) + len(rpdos)
@@ -277,6 +268,32 @@ def run_theirs(channel: str, port: int, cycles: int, warmup: int, *, timeout_s: 
         return out
     finally:
         network.disconnect()
+
+
+class CanopenPdos:
+    """The canopen master's PDOs of ``nodes`` (configured by :func:`canopen_bring_up`): per node
+    TPDO1 and TPDO2 in, RPDO1 out (its controlword set to enable operation)."""
+
+    def __init__(self, nodes: list[Any]):
+        self.tpdos = [node.tpdo[k] for node in nodes for k in (1, 2)]
+        self._variables = [[node.tpdo[k][name] for k, names in enumerate(_TPDO_NAMES, start=1) for name in names]
+                           for node in nodes]
+        self.rpdos = [node.rpdo[1] for node in nodes]
+        self._torques = [r[_RPDO_NAMES[0]] for r in self.rpdos]
+        for r in self.rpdos:
+            r[_RPDO_NAMES[1]].raw = Command.ENABLE_OPERATION
+
+    def measurements(self) -> DriveMeasurements:
+        """The last TPDOs' values, in SI through the EDS factors (``.phys``), as the law takes them."""
+        values = np.array([[v.phys for v in per_node] for per_node in self._variables])  # joints x 5
+        return DriveMeasurements(**{name: values[:, i].astype(float) for i, name in enumerate(_MEASURED)},
+                                 statusword=values[:, 4].astype(float))
+
+    def send(self, tau_nm: np.ndarray) -> None:
+        """The motor torques (N m) into the RPDOs, each sent."""
+        for var, r, t in zip(self._torques, self.rpdos, tau_nm):
+            var.phys = float(t)
+            r.transmit()
 
 
 def canopen_bring_up(network: Any, cfg: HilConfig) -> list[Any]:

@@ -44,16 +44,14 @@ from typing import Any
 import numpy as np
 
 from hilbridge import rt
+from hilbridge.benchmarks import print_figures
 from hilbridge.benchmarks.canopen_peer import (
-    _MEASURED, _RPDO_NAMES, _TPDO_NAMES, GROUP, NETNS_RUN, PORT, _config, _law, canopen_bring_up, canopen_make_safe,
-    only_loopback,
+    GROUP, NETNS_RUN, PORT, CanopenPdos, _config, _law, canopen_bring_up, canopen_make_safe, only_loopback,
 )
 from hilbridge.benchmarks.processes import firmware_sim
 from hilbridge.control import Desired, initial_state, step
 from hilbridge.errors import HilbridgeError
-from hilbridge.protocol.cia402 import Command
 from hilbridge.protocol.constants import COB_SYNC
-from hilbridge.signals import DriveMeasurements
 
 #: the same TPDO deadline as ours (bus.tpdo_deadline of the default config: 0.8 ms at 1 ms)
 DEADLINE_S = 0.0008
@@ -97,14 +95,8 @@ def run(seconds: float, *, deadline_s: float = DEADLINE_S) -> dict[str, Any]:
         network.connect(interface="udp_multicast", channel=GROUP, port=PORT)
         try:
             nodes = canopen_bring_up(network, cfg)
-            tpdos = [node.tpdo[k] for node in nodes for k in (1, 2)]
-            variables = [[node.tpdo[k][name] for k, names in enumerate(_TPDO_NAMES, start=1) for name in names]
-                         for node in nodes]
-            rpdos = [node.rpdo[1] for node in nodes]
-            torque_vars = [r[_RPDO_NAMES[0]] for r in rpdos]
-            for r in rpdos:
-                r[_RPDO_NAMES[1]].raw = Command.ENABLE_OPERATION
-            want = len(tpdos)
+            pdos = CanopenPdos(nodes)
+            want = len(pdos.tpdos)
             lock = threading.Lock()
             cyc = _Cycle(state=initial_state(params))
 
@@ -123,19 +115,14 @@ def run(seconds: float, *, deadline_s: float = DEADLINE_S) -> dict[str, Any]:
                         return
                     tpdo_t[k] = pdo_map.timestamp - sync_t[k]
                 try:
-                    values = np.array([[v.phys for v in per_node] for per_node in variables])
-                    meas = DriveMeasurements(**{name: values[:, i].astype(float) for i, name in enumerate(_MEASURED)},
-                                             statusword=values[:, 4].astype(float))
-                    cmd, cyc.state, _ = step(params, cyc.state, meas, Desired(q_d[k], v_d[k], a_d[k]))
-                    for var, r, tau in zip(torque_vars, rpdos, cmd.motor_torque_nm):
-                        var.phys = float(tau)
-                        r.transmit()
+                    cmd, cyc.state, _ = step(params, cyc.state, pdos.measurements(), Desired(q_d[k], v_d[k], a_d[k]))
+                    pdos.send(cmd.motor_torque_nm)
                     rpdo_t[k] = time.time() - sync_t[k]
                 except Exception:  # noqa: BLE001 - counted; a canopen callback must not raise
                     cyc.errors += 1
 
             network.subscribe(COB_SYNC, on_sync)
-            for t in tpdos:
+            for t in pdos.tpdos:
                 t.add_callback(on_tpdo)
             network.sync.start(period)
             time.sleep(seconds)
@@ -195,10 +182,7 @@ def main(argv: list[str] | None = None) -> int:
     except HilbridgeError as err:
         print(f"{ap.prog}: error: {err}", file=sys.stderr)
         return 2
-    text = json.dumps(figures, indent=2)
-    print(text)
-    if args.json:
-        Path(args.json).write_text(text)
+    print_figures(figures, args.json)
     return 0
 
 

@@ -51,6 +51,7 @@ from typing import Any
 import can
 import numpy as np
 
+from hilbridge.benchmarks import print_figures
 from hilbridge.benchmarks.processes import firmware_sim
 from hilbridge.busrun import BusLink, master_config
 from hilbridge.config import load_config
@@ -327,10 +328,7 @@ def main(argv: list[str] | None = None) -> int:
         figures = {"realtime_means": means(5.0 if args.quick else 20.0, 2.0 if args.quick else 5.0)}
     else:
         figures = measure(args.quick)
-    text = json.dumps(figures, indent=2)
-    print(text)
-    if args.json:
-        Path(args.json).write_text(text)
+    print_figures(figures, args.json)
     return 0
 
 

@@ -33,6 +33,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from hilbridge.benchmarks import print_figures
 from hilbridge.benchmarks.realtime import MEANS_ALL, ROOT, _figures, _run_pair
 from hilbridge.errors import HilbridgeError
 
@@ -103,10 +104,7 @@ def main(argv: list[str] | None = None) -> int:
     except HilbridgeError as err:
         print(f"{ap.prog}: error: {err}", file=sys.stderr)
         return 2
-    text = json.dumps(figures, indent=2)
-    print(text)
-    if args.json:
-        Path(args.json).write_text(text)
+    print_figures(figures, args.json)
     return 0
 
 
