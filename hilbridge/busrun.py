@@ -77,7 +77,8 @@ def master_config(cfg: HilConfig) -> MasterConfig:
                         deadline_s=b.tpdo_deadline_s if mode == ClockMode.LOCKSTEP else b.realtime_deadline_s,
                         max_consecutive_misses=b.max_consecutive_misses, max_stale_s=b.max_stale_s,
                         spin_s=b.spin_s, pdo_layout=cfg.pdo_layout(), torque_plausibility=torque_plausibility(cfg),
-                        drive_bindings=bindings)
+                        drive_bindings=bindings, sdo_timeout_s=b.sdo_timeout_s,
+                        shutdown_sdo_timeout_s=b.shutdown_sdo_timeout_s)
 
 
 class BusLink:

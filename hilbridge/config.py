@@ -387,6 +387,13 @@ class BusConfig:
     master heartbeat this long reacts as 0x6007 says (quick stop). 1 s because whole-process
     stalls of 0.2-0.25 s were measured on shared machines (a consumer time of 0.4 s stopped runs
     there with HEARTBEAT_LOST); a real cell may want it shorter. Must exceed the period."""
+    sdo_timeout_s: float = 0.5
+    """How long the master waits for a drive's answer to an SDO request during bring-up (s): a
+    real drive answers in a few ms, some take tens (they serve SDO beside their cyclic work)."""
+    shutdown_sdo_timeout_s: float = 0.1
+    """The same during the shutdown (s): short, so that a dead drive costs little before the
+    others are made safe (each of its three safe-state writes waits this long); a drive slower
+    than this keeps its master heartbeat consumer armed and faults on it after the run."""
     pdo: PdoLayoutConfig = field(default_factory=PdoLayoutConfig)
     drive_profile: str = "ours"
     """The drive profile of every node not in ``drives``: a shipped one (``ours``, the hilbridge
@@ -411,6 +418,8 @@ class BusConfig:
         if self.realtime_deadline_s is not None:
             _positive("realtime_deadline_s", self.realtime_deadline_s)
         _nonnegative("spin_s", self.spin_s)
+        _positive("sdo_timeout_s", self.sdo_timeout_s)
+        _positive("shutdown_sdo_timeout_s", self.shutdown_sdo_timeout_s)
         _positive("heartbeat_period_s", self.heartbeat_period_s)
         if not self.heartbeat_timeout_s > self.heartbeat_period_s:
             raise ValueError(f"heartbeat_timeout_s must exceed heartbeat_period_s ({self.heartbeat_period_s} s), "

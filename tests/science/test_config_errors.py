@@ -81,3 +81,13 @@ def test_not_yaml(tmp_path):
     p.write_text("robot: [unclosed\n")
     with pytest.raises(ConfigError, match="not valid YAML"):
         load_config(p)
+
+
+def test_sdo_timeouts_from_the_config_reach_the_master(tmp_path):
+    from hilbridge.busrun import master_config
+
+    _expect(tmp_path, lambda d: d.setdefault("bus", {}).update(sdo_timeout_s=0), "bus.sdo_timeout_s", "must be > 0")
+    p = _write(tmp_path, lambda d: d.setdefault("bus", {}).update(sdo_timeout_s=0.25, shutdown_sdo_timeout_s=0.3))
+    mc = master_config(load_config(p))
+    assert (mc.sdo_timeout_s, mc.shutdown_sdo_timeout_s) == (0.25, 0.3)
+    assert master_config(load_config()).sdo_timeout_s == 0.5  # the default, as before
