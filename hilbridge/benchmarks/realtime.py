@@ -91,7 +91,7 @@ class NullDriveBus(can.BusABC):
 
 def _tpdo_replies(cfg) -> list[can.Message]:
     """The TPDOs of the default layout for joints at rest at 0.5 rad, drives enabled."""
-    layout = make_layout(cfg.node_ids, cfg.pdo_layout())
+    layout = make_layout(cfg.node_ids, cfg.pdo_layout(), bindings=cfg.drive_bindings())
     out = []
     for plan in layout.tpdos:
         values = [_STATUSWORD_ENABLED if name == "statusword" else 0.5 if name.endswith("_rad") else 1.0

@@ -6,7 +6,8 @@ known (``--law``, or the log's name: ``adaptive.log``), the control step is run 
 decoded measurements (it is a pure function; lockstep runs replay exactly), which gives back
 what only the controller knew: e, s, v_est, tau_d, the clamp flags, p_hat, the dead zone; the
 recomputed motor torque is compared with the one on the bus and the largest difference is said
-(the wire's resolution is 0.01 N m). The bus panel comes from the log's timestamps (frames per
+(against the wire's resolution: 0.01 N m for the hilbridge joint, a per mille of the rated torque
+for a CiA 402 drive's 0x6071). The bus panel comes from the log's timestamps (frames per
 second, the last TPDO after each SYNC) and its EMCY, SDO abort and heartbeat frames.
 
 The entity layout is the live one (:mod:`.entities`), into a viewer or an .rrd (``--rerun``,
@@ -64,7 +65,7 @@ def main(args: argparse.Namespace) -> int:
         raise ConfigError(f"view: two logs give the same name {names}: one log per law")
     robot = build_robot(cfg)
     traj = make_trajectory(cfg.trajectory, robot, source=cfg.source_path)
-    layout = make_layout(cfg.node_ids, cfg.pdo_layout())
+    layout = make_layout(cfg.node_ids, cfg.pdo_layout(), bindings=cfg.drive_bindings())
     words = args.rerun or ["save", str(logs[0].with_suffix(".rrd"))]
     mode, arg = parse_choice(words, out_dir=logs[0].parent, default_save=False)
     session = TelemetrySession(mode, arg, laws=names, joint_names=[j.name for j in cfg.robot.joints])
@@ -79,7 +80,7 @@ def main(args: argparse.Namespace) -> int:
             say(f"view: {log}: {len(run.cycles)} cycles" + (f", law {law}" if law else ", law unknown"))
             rec = _stream(session, name)
             try:
-                _send_run(rec, name, law, cfg, robot, traj, run, log)
+                _send_run(rec, name, law, cfg, robot, traj, run, log, wire_nm=_torque_resolution_nm(layout))
             finally:
                 rec.flush(timeout_sec=10.0)
                 rec.disconnect()
@@ -124,8 +125,16 @@ def recompute(cfg: Any, robot: Any, law: str, traj: Any, run: ReplayedRun) -> di
     return out
 
 
+def _torque_resolution_nm(layout: Any) -> float:
+    """The coarsest resolution (N m) of the motor torque commands of ``layout``'s RPDOs (0.01 N m
+    for the hilbridge joint's 0x2000, one per mille of the rated torque for a CiA 402 0x6071)."""
+    res = [r for plan in layout.rpdos for name, r in zip(plan.codec.names, plan.codec.resolutions)
+           if name == "motor_torque_nm" and r]
+    return max(res, default=0.01)
+
+
 def _send_run(rec: Any, name: str, law: str | None, cfg: Any, robot: Any, traj: Any, run: ReplayedRun,
-              log: Path) -> None:
+              log: Path, *, wire_nm: float = 0.01) -> None:
     period = cfg.control.period_s
     joints = [j.name for j in cfg.robot.joints]
     stacked = run.stacked()
@@ -143,8 +152,9 @@ def _send_run(rec: Any, name: str, law: str | None, cfg: Any, robot: Any, traj: 
         diff = np.abs(ctrl["tau_m_recomputed"] - stacked["motor_torque_nm"])
         worst = float(np.nanmax(diff)) if np.isfinite(diff).any() else float("nan")
         say(f"view: {log}: the controller run again on the log gives the commands on the bus within "
-            f"{worst:.3g} N m" + ("" if worst <= 0.011 else
-                                   " (more than the wire's 0.01 N m: another law, config or trajectory period?)"))
+            f"{worst:.3g} N m" + ("" if worst <= 1.1 * wire_nm else
+                                   f" (more than the wire's {wire_nm:.3g} N m: another law, config or trajectory "
+                                   "period?)"))
     view3d = robot3d_for(name, cfg)
     if view3d is not None:
         view3d.log_static(rec)
