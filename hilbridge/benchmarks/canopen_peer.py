@@ -94,6 +94,8 @@ LOCKSTEP_ABA_TARGETS = {"virtual": 1e6 / 2000 / 0.9, "netns": 1e6 / 1500 / 0.9}
 LAW: Literal["adaptive"] = "adaptive"
 #: (measured cycles, warm-up cycles, rounds of ours-then-theirs)
 QUICK = (500, 50, 3)
+#: the per-cycle CPU distribution and the law's CPU are read on every CPU_EVERY-th cycle (see control_loop)
+CPU_EVERY = 8
 FULL = (2000, 200, 5)
 
 _CONSUMER_TIME_S = 5.0
@@ -124,41 +126,53 @@ def _law() -> tuple[Any, Any]:
 
 def control_loop(cfg: HilConfig, sample: Sampler, command: Commander, cycles: int, warmup: int) -> dict[str, Any]:
     """``warmup`` + ``cycles`` cycles of the adaptive law through ``sample``/``command``; the
-    figures of the measured ``cycles``: wall rate and the process's CPU per cycle."""
+    figures of the measured ``cycles``: wall rate and the process's CPU per cycle.
+
+    The mean CPU per cycle is the process's CPU over all measured cycles (two clock reads); the
+    per-cycle distribution and the law's share come from every ``CPU_EVERY``-th cycle: a process
+    CPU clock read is a system call (5-20 us on this machine), and three a cycle, in both
+    masters, would add the same time to ours and theirs and pull their ratio towards 1."""
     params, traj = _law()
     state = initial_state(params)
     total = warmup + cycles
     q_d, v_d, a_d = traj.sample(np.arange(total) * cfg.control.period_s)
-    cpu = np.empty(cycles + 1)
-    law = np.zeros(cycles)  # CPU of the control law alone (the same function in both masters)
+    samples = (cycles + CPU_EVERY - 1) // CPU_EVERY
+    per = np.full(samples, np.nan)  # CPU of the sampled cycles (s)
+    law = np.full(samples, np.nan)  # CPU of the control law alone in them (the same function in both masters)
     n = len(cfg.node_ids)
     last = np.zeros(n)
     stale = 0
-    w0 = 0.0
+    w0 = cpu_first = 0.0
     clock = time.process_time
     for k in range(total):
         j = k - warmup
         if j == 0:
-            w0 = time.perf_counter()
-        if j >= 0:
-            cpu[j] = clock()
+            w0, cpu_first = time.perf_counter(), clock()
+        timed = j >= 0 and j % CPU_EVERY == 0
+        if timed:
+            t_start = clock()
         meas = sample()
         if meas is None:  # a stale sample: hold the command (as the runner does)
             command(last)
             stale += 1
-            continue
-        c0 = clock()
-        cmd, state, _ = step(params, state, meas, Desired(q_d[k], v_d[k], a_d[k]))
-        if j >= 0:
-            law[j] = clock() - c0
-        last = cmd.motor_torque_nm
-        command(last)
-    cpu[cycles] = clock()
+        else:
+            if timed:
+                c0 = clock()
+            cmd, state, _ = step(params, state, meas, Desired(q_d[k], v_d[k], a_d[k]))
+            if timed:
+                law[j // CPU_EVERY] = clock() - c0
+            last = cmd.motor_torque_nm
+            command(last)
+        if timed:
+            per[j // CPU_EVERY] = clock() - t_start
+    cpu_last = clock()
     wall = time.perf_counter() - w0
-    per = np.diff(cpu) * 1e6
-    return {"cycles": cycles, "cycles_per_s": cycles / wall, "cpu_us": float(cpu[-1] - cpu[0]) / cycles * 1e6,
-            "cpu_us_p50": float(np.percentile(per, 50)), "cpu_us_p99": float(np.percentile(per, 99)),
-            "law_cpu_us": float(law.mean() * 1e6), "stale": stale}
+    if not np.isfinite(law).any():
+        raise HilbridgeError(f"every timed cycle of {cycles} was stale: no figure of the control law")
+    per_us = per[np.isfinite(per)] * 1e6
+    return {"cycles": cycles, "cycles_per_s": cycles / wall, "cpu_us": (cpu_last - cpu_first) / cycles * 1e6,
+            "cpu_us_p50": float(np.percentile(per_us, 50)), "cpu_us_p99": float(np.percentile(per_us, 99)),
+            "law_cpu_us": float(np.nanmean(law) * 1e6), "stale": stale}
 
 
 # --- ours ---------------------------------------------------------------------------------------
@@ -215,23 +229,7 @@ def run_theirs(channel: str, port: int, cycles: int, warmup: int, *, timeout_s: 
     network = canopen.Network()
     network.connect(interface="udp_multicast", channel=channel, port=port)
     try:
-        nodes = [network.add_node(n, str(DEFAULT_EDS_PATH)) for n in cfg.node_ids]
-        for node in nodes:  # the physical scaling, as an EDS Factor would give it
-            od = node.object_dictionary
-            for s in signal_table.SIGNALS:
-                var = od[s.index]
-                if not s.integer and s.rated_by is None and isinstance(var, canopen.objectdictionary.ODVariable):
-                    var.factor = s.resolution
-        network.nmt.send_command(NmtCommand.RESET_NODE)  # all nodes: the emulator's plant restarts at rest
-        time.sleep(0.3)
-        limits = [float(j.torque_limit_nm) for j in cfg.robot.joints]
-        for node, limit in zip(nodes, limits):
-            _canopen_configure(node, limit, cfg.bus.heartbeat_period_s)
-        for node in nodes:
-            node.nmt.state = "OPERATIONAL"
-        for node in nodes:
-            _canopen_enable(node)
-
+        nodes = canopen_bring_up(network, cfg)
         cond = threading.Condition()
         got = [0]
 
@@ -240,16 +238,11 @@ def run_theirs(channel: str, port: int, cycles: int, warmup: int, *, timeout_s: 
                 got[0] += 1
                 cond.notify()
 
-        tpdos = [node.tpdo[k] for node in nodes for k in (1, 2)]
+        pdos = CanopenPdos(nodes)
+        tpdos, rpdos = pdos.tpdos, pdos.rpdos
         for t in tpdos:
             t.add_callback(on_tpdo)
         want = len(tpdos)
-        variables = [[node.tpdo[k][name] for k, names in enumerate(_TPDO_NAMES, start=1) for name in names]
-                     for node in nodes]
-        rpdos = [node.rpdo[1] for node in nodes]
-        torque_vars = [r[_RPDO_NAMES[0]] for r in rpdos]
-        for r in rpdos:
-            r[_RPDO_NAMES[1]].raw = Command.ENABLE_OPERATION
         misses = [0]
 
         def sample() -> DriveMeasurements | None:
@@ -264,25 +257,79 @@ def run_theirs(channel: str, port: int, cycles: int, warmup: int, *, timeout_s: 
                     raise BusTimeoutError(f"canopen master: TPDOs missing in {misses[0]} consecutive cycles")
                 return None
             misses[0] = 0
-            values = np.array([[v.phys for v in per_node] for per_node in variables])  # joints x 5
-            return DriveMeasurements(**{name: values[:, i].astype(float) for i, name in enumerate(_MEASURED)},
-                                     statusword=values[:, 4].astype(float))
+            return pdos.measurements()
 
         def command(tau: np.ndarray) -> None:
-            for var, r, t in zip(torque_vars, rpdos, tau):
-                var.phys = float(t)
-                r.transmit()
+            pdos.send(tau)
 
         out = control_loop(cfg, sample, command, cycles, warmup)
         out["frames_per_cycle"] = 1 + len(tpdos) + len(rpdos)
-        for node in nodes:  # leave the drives safe, as ours does
-            with contextlib.suppress(Exception):
-                node.sdo["Controlword"].raw = Command.QUICK_STOP
-                node.sdo["Controlword"].raw = Command.DISABLE_VOLTAGE
-                node.nmt.state = "PRE-OPERATIONAL"
+        canopen_make_safe(nodes)
         return out
     finally:
         network.disconnect()
+
+
+class CanopenPdos:
+    """The canopen master's PDOs of ``nodes`` (configured by :func:`canopen_bring_up`): per node
+    TPDO1 and TPDO2 in, RPDO1 out (its controlword set to enable operation)."""
+
+    def __init__(self, nodes: list[Any]):
+        self.tpdos = [node.tpdo[k] for node in nodes for k in (1, 2)]
+        self._variables = [[node.tpdo[k][name] for k, names in enumerate(_TPDO_NAMES, start=1) for name in names]
+                           for node in nodes]
+        self.rpdos = [node.rpdo[1] for node in nodes]
+        self._torques = [r[_RPDO_NAMES[0]] for r in self.rpdos]
+        for r in self.rpdos:
+            r[_RPDO_NAMES[1]].raw = Command.ENABLE_OPERATION
+
+    def measurements(self) -> DriveMeasurements:
+        """The last TPDOs' values, in SI through the EDS factors (``.phys``), as the law takes them."""
+        values = np.array([[v.phys for v in per_node] for per_node in self._variables])  # joints x 5
+        return DriveMeasurements(**{name: values[:, i].astype(float) for i, name in enumerate(_MEASURED)},
+                                 statusword=values[:, 4].astype(float))
+
+    def send(self, tau_nm: np.ndarray) -> None:
+        """The motor torques (N m) into the RPDOs, each sent."""
+        for var, r, t in zip(self._torques, self.rpdos, tau_nm):
+            var.phys = float(t)
+            r.transmit()
+
+
+def canopen_bring_up(network: Any, cfg: HilConfig) -> list[Any]:
+    """The canopen package's bring-up of the drives of ``cfg`` on ``network`` (a connected
+    ``canopen.Network``): a ``RemoteNode`` per drive from our EDS with the physical factors, NMT
+    reset node (the emulator's plant restarts at rest), the PDOs configured by SDO, operational,
+    CiA 402 enabled by SDO. Returns the nodes in joint order."""
+    import canopen
+
+    nodes = [network.add_node(n, str(DEFAULT_EDS_PATH)) for n in cfg.node_ids]
+    for node in nodes:  # the physical scaling, as an EDS Factor would give it
+        od = node.object_dictionary
+        for s in signal_table.SIGNALS:
+            var = od[s.index]
+            if not s.integer and s.rated_by is None and isinstance(var, canopen.objectdictionary.ODVariable):
+                var.factor = s.resolution
+    network.nmt.send_command(NmtCommand.RESET_NODE)  # all nodes: the emulator's plant restarts at rest
+    time.sleep(0.3)
+    limits = [float(j.torque_limit_nm) for j in cfg.robot.joints]
+    for node, limit in zip(nodes, limits):
+        _canopen_configure(node, limit, cfg.bus.heartbeat_period_s)
+    for node in nodes:
+        node.nmt.state = "OPERATIONAL"
+    for node in nodes:
+        _canopen_enable(node)
+    return nodes
+
+
+def canopen_make_safe(nodes: list[Any]) -> None:
+    """Leave the drives safe, as ours does: quick stop, disable voltage, pre-operational (by SDO
+    and NMT; errors ignored, this runs on the way out)."""
+    for node in nodes:
+        with contextlib.suppress(Exception):
+            node.sdo["Controlword"].raw = Command.QUICK_STOP
+            node.sdo["Controlword"].raw = Command.DISABLE_VOLTAGE
+            node.nmt.state = "PRE-OPERATIONAL"
 
 
 def _canopen_configure(node: Any, torque_limit_nm: float, heartbeat_s: float) -> None:

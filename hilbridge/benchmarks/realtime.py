@@ -51,6 +51,7 @@ from typing import Any
 import can
 import numpy as np
 
+from hilbridge.benchmarks import print_figures
 from hilbridge.benchmarks.processes import firmware_sim
 from hilbridge.busrun import BusLink, master_config
 from hilbridge.config import load_config
@@ -90,7 +91,7 @@ class NullDriveBus(can.BusABC):
 
 def _tpdo_replies(cfg) -> list[can.Message]:
     """The TPDOs of the default layout for joints at rest at 0.5 rad, drives enabled."""
-    layout = make_layout(cfg.node_ids, cfg.pdo_layout())
+    layout = make_layout(cfg.node_ids, cfg.pdo_layout(), bindings=cfg.drive_bindings())
     out = []
     for plan in layout.tpdos:
         values = [_STATUSWORD_ENABLED if name == "statusword" else 0.5 if name.endswith("_rad") else 1.0
@@ -142,9 +143,11 @@ MEANS_ALL = {"fw": ["--cpu", "0", "--rt-priority", "10"], "hb": ["--cpu", "1", "
 
 
 def _run_pair(out: Path, seconds: float, floor_s: float, *, fw_args: list[str], hb_args: list[str],
-              spin_s: float | None = None) -> dict:
-    """Inside a namespace: firmware-sim and ``hilbridge run --clock realtime`` (with these extra
-    options each; ``spin_s`` None: the config's); returns the run's summary.json."""
+              spin_s: float | None = None, bus: tuple[str, str] = ("udp_multicast", GROUP),
+              clock: str = "realtime") -> dict:
+    """Inside a namespace (or where vcan0 is): firmware-sim and ``hilbridge run --clock CLOCK``
+    on ``bus`` (interface, channel), with these extra options each (``spin_s`` None: the
+    config's); returns the run's summary.json."""
     from hilbridge.cli import main as hilbridge_main
 
     out.mkdir(parents=True, exist_ok=True)
@@ -158,11 +161,12 @@ def _run_pair(out: Path, seconds: float, floor_s: float, *, fw_args: list[str], 
         data.setdefault("bus", {})["spin_s"] = spin_s
         (out / "config.yaml").write_text(yaml.safe_dump(data))
         config = ["--config", str(out / "config.yaml")]
-    with firmware_sim(["--interface", "udp_multicast", "--channel", GROUP, "--clock", "realtime",
-                       "--status-s", "0", *fw_args], out / "firmware-sim.err", start_timeout_s=30):
+    interface, channel = bus
+    with firmware_sim(["--interface", interface, "--channel", channel, "--clock", clock,
+                       "--status-s", "0", *fw_args], out / "firmware-sim.err", start_timeout_s=60):
         # one trajectory period of `seconds` (quick) or 10 s periods (full): the adaptive law
         period = seconds if seconds < 10 else 10.0
-        rc = hilbridge_main(["run", *config, "--interface", "udp_multicast", "--channel", GROUP, "--clock", "realtime",
+        rc = hilbridge_main(["run", *config, "--interface", interface, "--channel", channel, "--clock", clock,
                              "--laws", "adaptive", "--periods", str(max(1, round(seconds / period))),
                              "--trajectory-period-s", f"{period:g}", "--floor-s", f"{floor_s:g}",
                              *hb_args, "--no-figures", "--out", str(out)])
@@ -324,10 +328,7 @@ def main(argv: list[str] | None = None) -> int:
         figures = {"realtime_means": means(5.0 if args.quick else 20.0, 2.0 if args.quick else 5.0)}
     else:
         figures = measure(args.quick)
-    text = json.dumps(figures, indent=2)
-    print(text)
-    if args.json:
-        Path(args.json).write_text(text)
+    print_figures(figures, args.json)
     return 0
 
 

@@ -117,7 +117,8 @@ class Network:
         self._paused = False  # notifier stopped on purpose: only poll() receives
         self.last_callback_error: BaseException | None = None
         self._listener = _Listener(self._on_message, self._on_bus_error, poll_s)
-        # udp_multicast hands every sender its own frames back: recognised and dropped unseen
+        # udp_multicast hands every sender its own frames back: recognised and dropped unseen (the
+        # port's own sends do not come back where it filters them; python-can's periodic tasks do)
         self.own_echo: OwnEcho | None = OwnEcho() if isinstance(bus, UdpMulticastBus) else None
         # the first bus error not yet raised to a waiter; its own lock, never held while taking another
         self._error_lock = threading.Lock()
@@ -169,11 +170,12 @@ class Network:
         """The notifier thread is paused: frames are received only by :meth:`poll`."""
         return self._paused
 
-    def poll(self, timeout_s: float) -> bool:
+    def poll(self, timeout_s: float, *, expect_wait: bool = False) -> bool:
         """Receive at most one frame on the calling thread (wait up to ``timeout_s``) and dispatch it.
 
         Only while the thread is paused (see :meth:`pause_thread`). Returns whether a frame came.
         The frame is handled exactly as the notifier thread would (recording, counters, subscribers).
+        ``expect_wait``: nothing is likely to be there yet (:meth:`BusPort.recv`).
 
         Raises:
             BusError: ``bus.recv`` failed (now, or on the notifier thread before it was paused).
@@ -183,7 +185,7 @@ class Network:
         if self._bus_error is not None:
             self.raise_if_bus_error()
         try:
-            msg = self.port.recv(timeout_s)
+            msg = self.port.recv(timeout_s, expect_wait=expect_wait)
         except Exception as exc:  # noqa: BLE001 - whatever the backend raises, it is the bus failing
             self.counters.bus_errors += 1
             raise self._bus_error_of(exc) from exc
@@ -354,7 +356,7 @@ class Network:
         with self._lock:
             if before_send is not None:
                 before_send()
-            if self.own_echo is not None:
+            if self.own_echo is not None and self.port.echoes_sent:
                 self.own_echo.sent(frame.cob_id, frame.data)
             try:
                 self.port.send(msg)
