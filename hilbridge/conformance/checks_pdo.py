@@ -1,9 +1,11 @@
 """PDO (CiA 301 §7.2.2, objects 0x1400..0x1BFF), EMCY (§7.2.7, 0x1001, 0x1003, 0x1014, 0x1015)
 and SYNC (§7.2.5, 0x1005, 0x1006, 0x1007, 0x1019).
 
-The PDO checks work on TPDO1 and RPDO1 of the node (remapped where a check needs it, with the
-CiA 301 procedure: disable, count 0, entries, count, enable) and restore nothing: every check
-starts from NMT reset node.
+The PDO checks work on TPDO1 and RPDO1 of the node; a check that remaps a PDO (with the CiA 301
+procedure: disable, count 0, entries, count, enable) takes the first TPDO or RPDO whose mapping
+the node lets change (CiA 301 allows fixed mappings: a drive may refuse the count with abort
+0x06010002, the generic CiA 402 drive does for TPDO1 and RPDO1), and is n/a where every mapping
+is fixed. The checks restore nothing: every check starts from NMT reset node.
 """
 
 from __future__ import annotations
@@ -32,32 +34,53 @@ def _tpdo1(ctx: Context) -> int:
     return cob
 
 
+def _open_map(ctx: Context, comm: int = 0x1800) -> int:
+    """The mapping of the first PDO from ``comm`` on (0x1800: TPDOs, 0x1400: RPDOs) that the node
+    lets change, opened: the PDO disabled, its count 0. Returns its communication index. A PDO
+    whose count is refused with 0x06010002 (a fixed mapping) is skipped; n/a when all are."""
+    kind = "TPDO" if comm >= 0x1800 else "RPDO"
+    fixed = []
+    for c in range(comm, (comm & 0xFF00) + 4):
+        if not ctx.has(c, 1):
+            continue
+        entry = ctx.read(c, 1)
+        if not ctx.try_write(c, 1, entry | DISABLED, 4).ok:
+            fixed.append(f"0x{c:04X}")  # cannot even be disabled: not to be remapped
+            continue
+        r = ctx.try_write(c + 0x200, 0, 0, 1)
+        if r.ok:
+            return c
+        ctx.expect(r.answered and r.abort == A.READ_ONLY,
+                   f"write of 0 to 0x{c + 0x200:04X}:00 of a disabled {kind} answered {r.describe()} "
+                   "(a mapping is changeable or fixed: 0x06010002)")
+        fixed.append(f"0x{c + 0x200:04X}")
+        ctx.write(c, 1, entry, 4)  # as it was: enabled PDOs of a fixed mapping stay in use
+    ctx.need(False, f"every {kind} mapping of the node is fixed ({', '.join(fixed) or 'none found'}: "
+                    "sub-index 0 read-only, as CiA 301 allows)")
+    raise AssertionError  # unreachable: need(False) raises
+
+
 def _remap_tpdo1(ctx: Context, entries: list[int], ttype: int | None = None, *, inhibit: int | None = None,
                  event_ms: int | None = None) -> int:
-    """TPDO1 remapped to ``entries`` (and transmission type etc.) by the CiA 301 procedure; its COB-ID."""
-    cob = _tpdo1(ctx)
-    entry = ctx.read(0x1800, 1)
-    ctx.write(0x1800, 1, entry | DISABLED, 4)
-    ctx.write(0x1A00, 0, 0, 1)
-    for k, e in enumerate(entries, 1):
-        ctx.write(0x1A00, k, e, 4)
-    ctx.write(0x1A00, 0, len(entries), 1)
-    if ttype is not None:
-        ctx.write(0x1800, 2, ttype, 1)
-    if inhibit is not None:
-        ctx.require(0x1800, 3)
-        ctx.write(0x1800, 3, inhibit, 2)
-    if event_ms is not None:
-        ctx.require(0x1800, 5)
-        ctx.write(0x1800, 5, event_ms, 2)
-    ctx.write(0x1800, 1, entry & ~DISABLED, 4)
-    return cob
-
-
-def _open_map(ctx: Context, comm: int = 0x1800) -> None:
+    """A TPDO remapped to ``entries`` (and transmission type etc.) by the CiA 301 procedure and
+    enabled: TPDO1, or the first one whose mapping the node lets change (:func:`_open_map`); its COB-ID."""
+    comm = _open_map(ctx, 0x1800)
     entry = ctx.read(comm, 1)
-    ctx.write(comm, 1, entry | DISABLED, 4)
-    ctx.write(comm + 0x200, 0, 0, 1)
+    cob = entry & 0x7FF
+    ctx.need(cob != 0, f"0x{comm:04X}:01 has no COB-ID to enable the TPDO with")
+    for k, e in enumerate(entries, 1):
+        ctx.write(comm + 0x200, k, e, 4)
+    ctx.write(comm + 0x200, 0, len(entries), 1)
+    if ttype is not None:
+        ctx.write(comm, 2, ttype, 1)
+    if inhibit is not None:
+        ctx.require(comm, 3)
+        ctx.write(comm, 3, inhibit, 2)
+    if event_ms is not None:
+        ctx.require(comm, 5)
+        ctx.write(comm, 5, event_ms, 2)
+    ctx.write(comm, 1, entry & ~DISABLED, 4)
+    return cob
 
 
 def _syncs_tpdos(ctx: Context, cob: int, n: int, *, counter: int | None = None) -> list[int]:
@@ -196,7 +219,7 @@ def map_count_nonzero(ctx: Context) -> None:
 def _map_refused(ctx: Context, entry: int, codes: tuple[int, ...], comm: int = 0x1800) -> None:
     ctx.fresh()
     ctx.require(comm, 1)
-    _open_map(ctx, comm)
+    comm = _open_map(ctx, comm)
     r = ctx.try_write(comm + 0x200, 1, entry, 4)
     ctx.expect_abort(r, codes, f"map 0x{entry:08X}")
 
@@ -230,10 +253,10 @@ def map_too_long(ctx: Context) -> None:
     ctx.need(bits >= 8, "TPDO1's first entry is shorter than 8 bits")
     k = 64 // bits + 1
     ctx.need(k <= 8, "eight entries do not exceed 64 bits")
-    _open_map(ctx)
+    comm = _open_map(ctx)
     for j in range(1, k + 1):
-        ctx.write(0x1A00, j, entry, 4)
-    r = ctx.try_write(0x1A00, 0, k, 1)
+        ctx.write(comm + 0x200, j, entry, 4)
+    r = ctx.try_write(comm + 0x200, 0, k, 1)
     ctx.expect_abort(r, (A.PDO_LENGTH,), f"{k} entries of {bits} bits")
 
 

@@ -1,9 +1,8 @@
 """The conformance suite (hilbridge.conformance) against the emulated generic CiA 402 drive.
 
-Every check passes except those that remap TPDO1 (0x1A00) or RPDO1 (0x1600), which this drive has
-fixed (sub-index 0 read-only, as CiA 301 allows): the suite writes their mapping and the drive
-answers abort 0x06010002. Those are held to exactly that cause, so any other failure fails here.
-(The suite choosing a PDO the drive lets change is the conformance suite's to do: issue 10.)
+This drive has TPDO1 and RPDO1 fixed (sub-index 0 read-only, as CiA 301 allows): the checks that
+remap a PDO take the first one whose mapping it lets change (TPDO2.., RPDO2..), so every check
+passes or is n/a (those that need the emulator's vendor objects).
 """
 
 from __future__ import annotations
@@ -17,8 +16,6 @@ from firmware_sim.drive import DriveHost
 from hilbridge.conformance.runner import run
 from hilbridge.protocol import profile
 from tests.conformance.conftest import NODE, RestPlant
-
-FIXED_MAPPING = ("write of 0 to 0x1A00:00 answered abort 0x06010002", "write of 0 to 0x1600:00 answered abort 0x06010002")
 
 
 @pytest.fixture(scope="module")
@@ -38,13 +35,46 @@ def report():
 def test_suite_on_the_generic_drive(report):
     assert not report.emulator  # another product code: the emulator's vendor checks are n/a
     failed = {r.id: r.detail for r in report.results if r.result == "fail"}
-    other = {k: d for k, d in failed.items() if not d.startswith(FIXED_MAPPING)}
-    assert not other, "\n\n".join(f"{k}: {d}" for k, d in other.items())
-    assert {r.id.split(".")[0] for r in report.results if r.id in failed} <= {"pdo", "sync"}
+    assert not failed, "\n\n".join(f"{k}: {d}" for k, d in failed.items())
     passed = [r.id for r in report.results if r.result == "pass"]
-    assert len(passed) >= 140
+    assert len(passed) >= 155
+    remapped = {r.id for r in report.results if r.id in ("pdo.remap", "pdo.type_1", "sync.counter")}
+    assert remapped <= set(passed), "remapped on a PDO the drive lets change"
     # the state machine, SDO, NMT and heartbeat groups pass whole on it
     for group in ("nmt", "sdo", "cia402", "heartbeat"):
         assert not [k for k in failed if k.startswith(group + ".")], group
     na = {r.id for r in report.results if r.result == "n/a"}
     assert "cia402.fault" in na  # needs the emulator's vendor object 0x2011
+
+
+def test_remapping_checks_are_na_where_every_mapping_is_fixed():
+    """A drive whose every PDO mapping is fixed (each count refused with 0x06010002): the checks
+    that would remap say n/a and why, none fails."""
+    from hilbridge.errors import SdoAbortError
+    from hilbridge.protocol.constants import SdoAbort
+
+    channel = f"conf-fixed-{uuid.uuid4().hex[:8]}"
+    drive_bus = VirtualBus(channel=channel, receive_own_messages=False)
+    bus = VirtualBus(channel=channel, receive_own_messages=False)
+    ids = ["pdo.remap", "pdo.type_1", "pdo.map_not_mappable", "pdo.map_rpdo_read_only", "sync.without_counter"]
+    try:
+        with DriveHost(drive_bus, RestPlant(), [NODE], 0.001, tick_s=0.002,
+                       profiles={NODE: profile.binding("generic_cia402", NODE)}) as host:
+            store = host.nodes[NODE].store
+            for index in (*range(0x1600, 0x1604), *range(0x1A00, 0x1A04)):
+                before = store.validators.get(index)
+
+                def fixed(i, s, v, before=before):
+                    if s == 0:
+                        raise SdoAbortError(NODE, i, s, SdoAbort.READ_ONLY, "fixed mapping")
+                    if before is not None:
+                        before(i, s, v)
+                store.validators[index] = fixed
+            rep = run(bus, NODE, ids=ids, timing_slack_s=0.04)
+    finally:
+        bus.shutdown()
+        drive_bus.shutdown()
+    got = {r.id: (r.result, r.detail) for r in rep.results}
+    assert set(got) == set(ids)
+    for cid, (result, detail) in got.items():
+        assert result == "n/a" and "mapping of the node is fixed" in detail, (cid, result, detail)
