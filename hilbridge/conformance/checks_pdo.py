@@ -183,7 +183,7 @@ def inhibit_time(ctx: Context) -> None:
     ctx.expect(min(gaps) >= 0.045, f"gaps >= 50 ms (inhibit time), smallest {min(gaps) * 1e3:.1f} ms")
 
 
-@check("pdo.remap", "pdo", PDO_MAP + " (mapping procedure)", "TPDO1 remapped to the statusword carries it, 2 bytes")
+@check("pdo.remap", "pdo", PDO_MAP + " (mapping procedure)", "a TPDO remapped to the statusword carries it, 2 bytes")
 def remap(ctx: Context) -> None:
     ctx.fresh()
     cob = _remap_tpdo1(ctx, [STATUSWORD_ENTRY], 1)

@@ -111,7 +111,8 @@ def _against_emulator(cfg, args: argparse.Namespace, progress):
     try:
         log = logging.getLogger("hilbridge.conformance.emulator")
         log.setLevel(logging.ERROR)  # the suite provokes warnings on purpose (bad frames, lost heartbeats)
-        with DriveHost(drive_bus, plant, cfg.node_ids, cfg.control.period_s, tick_s=0.002, log=log):
+        with DriveHost(drive_bus, plant, cfg.node_ids, cfg.control.period_s, tick_s=0.002, log=log,
+                       profiles=cfg.drive_bindings()):  # the drives of the config's profiles
             return run(bus, args.node, groups=args.group, ids=args.check, progress=progress,
                           timing_slack_s=args.timing_slack_ms / 1000, boot_timeout_s=args.boot_timeout_s)
     finally:

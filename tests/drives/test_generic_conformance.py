@@ -78,3 +78,20 @@ def test_remapping_checks_are_na_where_every_mapping_is_fixed():
     assert set(got) == set(ids)
     for cid, (result, detail) in got.items():
         assert result == "n/a" and "mapping of the node is fixed" in detail, (cid, result, detail)
+
+
+def test_conformance_command_emulates_the_configs_drives(tmp_path, capsys):
+    """``hilbridge conformance --emulator --config configs/lwr2_generic.yaml``: the emulated drive is
+    the config's (generic, fixed TPDO1): identity not ours, the remap check on TPDO2."""
+    import json
+
+    from hilbridge.cli import main
+
+    out = tmp_path / "c.json"
+    rc = main(["conformance", "--emulator", "--config", "configs/lwr2_generic.yaml", "--node", "1",
+               "--check", "pdo.remap", "--check", "pdo.tpdo1_cob_id", "--json", str(out)])
+    capsys.readouterr()
+    assert rc == 0
+    d = json.loads(out.read_text())
+    assert d["emulator"] is False  # the generic drive's identity, not the hilbridge joint's
+    assert {c["id"]: c["result"] for c in d["checks"]} == {"pdo.remap": "pass", "pdo.tpdo1_cob_id": "pass"}
