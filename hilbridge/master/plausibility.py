@@ -116,6 +116,13 @@ class TorqueMonitor:
         limit = self.config.limit_nm
         for j, (tau, theta, q) in enumerate(zip(taus, thetas, qs)):
             if not (tau == tau and theta == theta and q == q):  # NaN: stale, not judged
+                if sample.fresh[j] and tau != tau and theta == theta and q == q:
+                    # every TPDO of the joint came, and none carries its torque: no torque sensor
+                    n = self.node_ids[j]
+                    raise ConfigError(f"node {n} ({self._names[j]}) sends no joint torque (no joint_torque_nm in "
+                                      f"its PDOs: a drive without a torque sensor), so the torque check cannot "
+                                      f"judge it: turn it off (0) or map the signal",
+                                      key="plausibility.torque_residual_limit_nm")
                 continue
             delta = theta - q
             rate = 0.0

@@ -75,6 +75,20 @@ def test_a_sample_within_the_bound_restarts_the_count_and_a_stale_one_keeps_it()
         mon(_sample(6, [-3.0, 0.0], [0.0, 0.0], [0.0, 0.0]))
 
 
+def test_a_joint_without_a_torque_signal_is_refused_not_skipped():
+    mon = TorqueMonitor(TorquePlausibility((K, K), 2.0, 3), NODES, 0.001)
+    s = _sample(0, [0.0, 0.0], [0.0, 0.0], [0.0, 0.0])
+    m = s.measurements
+    no_torque = CycleSample(0, 0.0, DriveMeasurements(link_position_rad=m.link_position_rad,
+                                                       motor_position_rad=m.motor_position_rad,
+                                                       joint_torque_nm=np.array([0.0, math.nan]),
+                                                       joint_torque_rate_nm_per_s=np.zeros(2)),
+                            np.array([True, True]), NODES, True)
+    with pytest.raises(ConfigError, match=r"plausibility.torque_residual_limit_nm: node 2 \(joint 2\) sends no "
+                                          r"joint torque"):
+        mon(no_torque)
+
+
 def test_damping_uses_the_deflection_rate_between_fresh_samples():
     d = 100.0  # N m s/rad
     mon = TorqueMonitor(TorquePlausibility((K, K), 0.5, 1, damping_nm_s_per_rad=(d, d)), NODES, 0.001)
