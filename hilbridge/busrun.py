@@ -262,10 +262,6 @@ def make_bus_factory(cfg: HilConfig, robot, *, out_dir: Path, embedded: bool, se
             note = torque_sensor_note(cfg.torque_sensors(), cfg.node_ids)
             if note is not None:
                 print(f"[hilbridge] {law}: {note}", file=sys.stderr, flush=True)
-                if cfg.plausibility.torque_residual_limit_nm:
-                    without = [n for n, has in zip(cfg.node_ids, cfg.torque_sensors()) if not has]
-                    print(f"[hilbridge] {law}: warning: plausibility.torque_residual_limit_nm checks nodes "
-                          f"{without} never (no torque measured there)", file=sys.stderr, flush=True)
             yield BusLink(master, transport)
         except BaseException as exc:
             failure = exc

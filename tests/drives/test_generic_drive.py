@@ -126,20 +126,3 @@ def test_kept_mapping_with_slower_sdo_answers(tmp_path):
                     _check_layout_in_force(cfg, "baseline", m, "virtual")
                 assert ("the PDOs in force need 66.5 % of a 1000000 bit/s bus at 1000 Hz (limit 70 %; "
                         "per node: node 1 30.5 %; node 2 30.5 %)") in err.getvalue()
-
-
-def test_torque_plausibility_says_which_joints_it_cannot_check(tmp_path, capfd):
-    """The torque-sensor check on drives without the sensor: said once, the run goes on."""
-    import yaml
-
-    from hilbridge.cli import main
-
-    data = yaml.safe_load(open("configs/lwr2_generic.yaml").read())
-    data["plausibility"] = {"torque_residual_limit_nm": 5.0}
-    p = tmp_path / "generic_plaus.yaml"
-    p.write_text(yaml.safe_dump(data))
-    main(["demo", "--config", str(p), "--laws", "baseline", "--periods", "1", "--trajectory-period-s", "0.5",
-          "--transport", "virtual", "--jobs", "1", "--no-figures", "--out", str(tmp_path / "out"), "--rerun", "off"])
-    err = capfd.readouterr().err
-    assert "plausibility.torque_residual_limit_nm checks nodes [1, 2] never" in err, err
-    assert (tmp_path / "out" / "summary.json").exists()
