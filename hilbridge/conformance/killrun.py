@@ -6,7 +6,8 @@ processes on a python-can bus that reaches between processes: ``udp_multicast`` 
 network namespace: ``tools/netns-run``) or ``socketcan`` (``vcan0``: ``tools/vcan-run``). The
 victim is killed:
 
-- ``bringup``: as soon as the master says it is bringing the drives up;
+- ``bringup``: as soon as the master's log has its first line (bring-up flushes it after every
+  frame; it takes a tenth of a second on a quiet machine);
 - ``cyclic``: once the master's log has grown past 50 kB (it is written once a cycle: the cycles run);
 - ``shutdown``: the master is sent SIGTERM at that point (which starts its shutdown: quick stop by
   RPDO and SDO, disable, pre-operational) and the victim is killed as soon as the first quick stop
@@ -30,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import signal
 import subprocess
 import sys
@@ -185,6 +187,16 @@ def _into_shutdown(where: Where, master: subprocess.Popen, delay_s: float, timeo
     time.sleep(delay_s)
 
 
+def _wait_log_started(log: Path, proc: subprocess.Popen, timeout_s: float = 120) -> None:
+    """Until the master's log has a line: its bring-up has put frames on the bus (and the log is
+    flushed after every frame of it)."""
+    t_end = time.monotonic() + timeout_s
+    while not (log.exists() and log.stat().st_size > 0):
+        if proc.poll() is not None or time.monotonic() > t_end:
+            raise HilbridgeError(f"no line in the master's log within {timeout_s} s (exit {proc.poll()})")
+        time.sleep(0.001)
+
+
 def _wait_cycling(log: Path, proc: subprocess.Popen, min_bytes: int = 50_000, timeout_s: float = 120) -> None:
     """Until the master's log has grown past bring-up (it is written once a cycle: cycles run)."""
     t_end = time.monotonic() + timeout_s
@@ -289,6 +301,8 @@ def kill_run(where: Where, victim: str, phase: str, tmp: Path, *, shutdown_delay
         raise HilbridgeError(f"victim is one of {VICTIMS} and phase one of {PHASES}, got {victim!r}, {phase!r}")
     tmp.mkdir(parents=True, exist_ok=True)
     out = tmp / "run"
+    if out.exists():  # an earlier run's records would be judged as this one's
+        shutil.rmtree(out)
     res = KillResult(victim, phase, "")
     drives = _drives(where, tmp)
     master = _master(where, out)
@@ -297,6 +311,7 @@ def kill_run(where: Where, victim: str, phase: str, tmp: Path, *, shutdown_delay
     try:
         if phase == "bringup":
             lines.wait_for("bringing up nodes", 120, master)
+            _wait_log_started(out / "adaptive.log", master)
         else:
             lines.wait_for("drives up in", 120, master)
             _wait_cycling(out / "adaptive.log", master)

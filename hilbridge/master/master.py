@@ -157,7 +157,9 @@ class Master:
     # context manager: these run every cycle (a generator-based one costs about 2 us a call).
     def enter_cyclic(self) -> None:
         """Enter the cyclic phase now (the first cycle does it otherwise): with ``poll_cycle`` the
-        receive thread is paused, which waits up to its receive timeout."""
+        receive thread is paused, which waits up to its receive timeout; the log is flushed once a
+        cycle from now on (every frame before)."""
+        self.network.flush_each_frame = False
         if self.config.poll_cycle and not self.network.paused and self.network.running:
             self.network.pause_thread()
 
@@ -196,6 +198,8 @@ class Master:
         """
         if self.shutdown_report is not None:
             return str(self.shutdown_report)
+        self.network.flush_each_frame = True  # the shutdown's frames reach the log as they go
+        self.network.flush()  # and everything of the cycles before them
         rep = ShutdownReport(reason)
         self.shutdown_report = rep
         try:

@@ -104,6 +104,10 @@ class Network:
         # (hilbridge.busport); the notifier thread receives through python-can itself
         self.port = open_port(bus)
         self.recorder = recorder
+        #: flush the recorder after every frame (bring-up, shutdown: a process killed there leaves
+        #: its log complete up to the kill); the master's cyclic phase turns it off and flushes
+        #: once a cycle, where the cycle has time for it (see CyclicExchange)
+        self.flush_each_frame = True
         self.counters = NetworkCounters()
         self._poll_s = poll_s
         self._lock = threading.RLock()
@@ -321,6 +325,8 @@ class Network:
                 return
             if self.recorder is not None:
                 self.recorder.write(msg)
+                if self.flush_each_frame:
+                    self.recorder.flush()
             self.counters.received += 1
             try:
                 frame = from_message(msg)
@@ -366,6 +372,8 @@ class Network:
             self.counters.sent += 1
             if self.recorder is not None:
                 self.recorder.write(msg)
+                if self.flush_each_frame:
+                    self.recorder.flush()
 
     def send_periodic(self, frame: Frame, period_s: float) -> "Periodic":
         """Send ``frame`` every ``period_s`` seconds (recorded too): with python-can's cyclic task
@@ -429,6 +437,8 @@ class Network:
             self.counters.sent += 1
             if self.recorder is not None:
                 self.recorder.write(msg)
+                if self.flush_each_frame:
+                    self.recorder.flush()
 
     @staticmethod
     def _stop_task(task: can.broadcastmanager.CyclicSendTaskABC) -> None:

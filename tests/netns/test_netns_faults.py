@@ -89,9 +89,6 @@ def test_master_killed_the_drives_go_safe_within_the_heartbeat_time(group_port, 
         assert r.rrd_last_cycle is not None and r.rrd_last_cycle >= r.log_cycles - 400, r.line()
 
 
-@pytest.mark.xfail(strict=True, reason="the master's candump log is written (flushed) once a cycle, from the "
-                   "cyclic phase on (hilbridge/master/recording.py, network.py): a master killed in bring-up "
-                   "leaves it empty; to be fixed there (docs/robustness.md)")
 def test_master_killed_in_bring_up_leaves_its_log_of_bring_up(group_port, tmp_path):
     group, port = group_port
     r = kill_run(Where("udp_multicast", group, port), "master", "bringup", tmp_path)
