@@ -1,7 +1,8 @@
-"""Either process killed with SIGKILL in bring-up and in the shutdown on vcan0 (the cyclic phase:
-test_vcan_kill.py), through hilbridge.conformance.killrun: the drives safe within the heartbeat
-time when the master dies; the master's error, summary.json, candump log and .rrd when the drives
-die."""
+"""Either process killed with SIGKILL on vcan0 outside the cyclic phase (that one:
+test_vcan_kill.py), through hilbridge.conformance.killrun: the master in its shutdown (the drives
+safe within the heartbeat time), the drives in bring-up (the master's error, summary.json, candump
+log). Every phase for either victim runs in the netns tier (tests/netns/test_netns_faults.py,
+native and fast); under User-Mode Linux, slow, these two hold it for SocketCAN."""
 
 from __future__ import annotations
 
@@ -17,7 +18,7 @@ pytestmark = pytest.mark.vcan
 MARGIN_S = 1.0
 
 
-@pytest.mark.parametrize("phase", ["bringup", "shutdown"])
+@pytest.mark.parametrize("phase", ["shutdown"])
 def test_master_killed_the_drives_go_safe(vcan0: str, tmp_path: Path, phase: str) -> None:
     r = kill_run(Where("socketcan", vcan0), "master", phase, tmp_path)
     print(f"\n[vcan] {r.line()}")
@@ -27,7 +28,7 @@ def test_master_killed_the_drives_go_safe(vcan0: str, tmp_path: Path, phase: str
         assert r.log_cycles > 0 and r.rrd_readable, r.line()
 
 
-@pytest.mark.parametrize("phase", ["bringup", "shutdown"])
+@pytest.mark.parametrize("phase", ["bringup"])
 def test_drives_killed_the_master_says_so(vcan0: str, tmp_path: Path, phase: str) -> None:
     r = kill_run(Where("socketcan", vcan0), "drives", phase, tmp_path)
     print(f"\n[vcan] {r.line()}")
