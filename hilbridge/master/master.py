@@ -198,8 +198,6 @@ class Master:
         """
         if self.shutdown_report is not None:
             return str(self.shutdown_report)
-        self.network.flush_each_frame = True  # the shutdown's frames reach the log as they go
-        self.network.flush()  # and everything of the cycles before them
         rep = ShutdownReport(reason)
         self.shutdown_report = rep
         try:

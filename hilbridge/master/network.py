@@ -104,9 +104,10 @@ class Network:
         # (hilbridge.busport); the notifier thread receives through python-can itself
         self.port = open_port(bus)
         self.recorder = recorder
-        #: flush the recorder after every frame (bring-up, shutdown: a process killed there leaves
-        #: its log complete up to the kill); the master's cyclic phase turns it off and flushes
-        #: once a cycle, where the cycle has time for it (see CyclicExchange)
+        #: flush the recorder after every frame (bring-up: a process killed there leaves its log
+        #: complete up to the kill); the master's cyclic phase turns it off for good and flushes
+        #: once a cycle, where the cycle has time for it (see CyclicExchange), and the shutdown's
+        #: frames are written when the recorder closes
         self.flush_each_frame = True
         self.counters = NetworkCounters()
         self._poll_s = poll_s
