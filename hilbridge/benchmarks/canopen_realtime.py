@@ -51,6 +51,7 @@ from hilbridge.benchmarks.canopen_peer import (
 from hilbridge.benchmarks.processes import firmware_sim
 from hilbridge.control import Desired, initial_state, step
 from hilbridge.errors import HilbridgeError
+from hilbridge.master.timing import percentiles_us
 from hilbridge.protocol.constants import COB_SYNC
 
 #: the same TPDO deadline as ours (bus.tpdo_deadline of the default config: 0.8 ms at 1 ms)
@@ -65,13 +66,6 @@ class _Cycle:
     k: int = -1  # the cycle of the last SYNC
     got: int = 0  # its TPDOs in so far
     errors: int = 0  # callbacks that raised
-
-
-def _us(values: np.ndarray) -> dict[str, float | None]:
-    good = values[np.isfinite(values)] * 1e6
-    if not len(good):
-        return {"p50": None, "p99": None, "max": None}
-    return {"p50": float(np.percentile(good, 50)), "p99": float(np.percentile(good, 99)), "max": float(good.max())}
 
 
 def run(seconds: float, *, deadline_s: float = DEADLINE_S) -> dict[str, Any]:
@@ -138,9 +132,10 @@ def run(seconds: float, *, deadline_s: float = DEADLINE_S) -> dict[str, Any]:
     extra = np.maximum(np.floor((intervals - 0.5 * period) / period), 0.0)
     skipped = int(extra[intervals > 1.5 * period].sum())
     return {"cycles": n, "stale_cycles": stale, "skipped_ticks": skipped, "missed": stale + skipped,
-            "deadline_s": deadline_s, "sync_interval_us": _us(intervals), "sync_jitter_us": _us(np.abs(intervals - period)),
+            "deadline_s": deadline_s, "sync_interval_us": percentiles_us(intervals),
+            "sync_jitter_us": percentiles_us(np.abs(intervals - period)),
             "late_syncs": int(np.count_nonzero(intervals > 1.5 * period)),
-            "tpdo_after_sync_us": _us(tpdo_t[:n]), "rpdo_after_sync_us": _us(rpdo_t[:n]),
+            "tpdo_after_sync_us": percentiles_us(tpdo_t[:n]), "rpdo_after_sync_us": percentiles_us(rpdo_t[:n]),
             "m_hat_final_kg": float(p_hat[0]), "callback_errors": cyc.errors, "process": list(applied)}
 
 

@@ -33,10 +33,15 @@ def firmware_sim(args: Sequence[str], stderr_path: Path, *, start_timeout_s: flo
             time.sleep(0.05)
         yield proc
     finally:
-        if proc.poll() is None:
-            proc.send_signal(stop_signal)
-        try:
-            proc.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+        stop(proc, stop_signal)
+
+
+def stop(proc: subprocess.Popen, stop_signal: int = signal.SIGTERM, timeout_s: float = 20.0) -> None:
+    """End ``proc``: ``stop_signal`` if it still runs, then a kill after ``timeout_s``; reaped."""
+    if proc.poll() is None:
+        proc.send_signal(stop_signal)
+    try:
+        proc.wait(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()

@@ -42,6 +42,7 @@ from pathlib import Path
 
 import can
 
+from hilbridge.benchmarks.processes import stop
 from hilbridge.errors import HilbridgeError
 
 NODES = (1, 2)
@@ -346,13 +347,7 @@ def kill_run(where: Where, victim: str, phase: str, tmp: Path, *, shutdown_delay
                 res.problems.append("no summary.json")
     finally:
         for p in (master, drives):
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-                try:
-                    p.wait(timeout=20)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-                    p.wait()
+            stop(p)
     _judge_log(out / "adaptive.log", res, t_kill_wall)
     if victim == "master" and res.landed == "cyclic" and any(c != 0x8130 for c in res.newest_error.values()):
         # the log of the shutdown is written at its end; the drives say the shutdown had begun: its

@@ -16,7 +16,8 @@ import math
 import numpy as np
 
 
-def _us(values: np.ndarray) -> dict[str, float | None]:
+def percentiles_us(values: np.ndarray) -> dict[str, float | None]:
+    """p50/p99/max in µs of the finite values (s); None each where none is finite."""
     good = values[np.isfinite(values)] * 1e6
     if not len(good):
         return {"p50": None, "p99": None, "max": None}
@@ -54,10 +55,10 @@ class CycleTiming:
         """p50/p99/max in µs of each row kind over the rows written (None where none is finite)."""
         n = self.n
         return {"cycles_timed": n, "cycles_not_timed": self.dropped,
-                "sync_late_us": _us(self.sync_late_s[:n]),
-                "tpdo_after_sync_us": _us(self.tpdo_after_sync_s[:n]),
-                "rpdo_after_sync_us": _us(self.rpdo_after_sync_s[:n]),
-                "master_cpu_us": _us(self.cpu_s[:n])}
+                "sync_late_us": percentiles_us(self.sync_late_s[:n]),
+                "tpdo_after_sync_us": percentiles_us(self.tpdo_after_sync_s[:n]),
+                "rpdo_after_sync_us": percentiles_us(self.rpdo_after_sync_s[:n]),
+                "master_cpu_us": percentiles_us(self.cpu_s[:n])}
 
 
-__all__ = ["CycleTiming"]
+__all__ = ["CycleTiming", "percentiles_us"]

@@ -349,9 +349,10 @@ DEFAULT_TPDO_SIGNALS: tuple[tuple[str, ...], ...] = tuple(
     tuple(s.name for s in pdo) for pdo in signal_table.default_pdo_signals(Direction.DRIVE_TO_MASTER))
 
 
-def tpdo_mapping(names: Sequence[str]) -> PdoMapping:
-    """The TPDO mapping of the named drive -> master signals, validated (<= 64 bits, distinct)."""
-    signals = [signal_table.get(n) for n in names]
+def tpdo_mapping(names: Sequence[str], binding: DriveBinding | None = None) -> PdoMapping:
+    """The TPDO mapping of the named drive -> master signals, validated (<= 64 bits, distinct);
+    ``binding``: the signals as that drive's profile places them (None: the signal table's)."""
+    signals = [(binding.get if binding is not None else signal_table.get)(n) for n in names]
     wrong = [s.name for s in signals if s.direction is not Direction.DRIVE_TO_MASTER]
     if wrong:
         raise ProtocolError(f"{wrong} are master -> drive signals, a TPDO carries drive -> master ones")
@@ -364,17 +365,7 @@ def tpdo_mapping(names: Sequence[str]) -> PdoMapping:
 
 def _named_tpdo(node: int, i: int, names: Sequence[str], binding: DriveBinding | None = None) -> PdoMapping:
     try:
-        if binding is None:
-            return tpdo_mapping(names)
-        signals = [binding.get(x) for x in names]
-        wrong = [s.name for s in signals if s.direction is not Direction.DRIVE_TO_MASTER]
-        if wrong:
-            raise ProtocolError(f"{wrong} are master -> drive signals, a TPDO carries drive -> master ones")
-        if not signals:
-            raise ProtocolError("a TPDO must map at least one signal")
-        m = PdoMapping.of(signals)
-        validate(m)
-        return m
+        return tpdo_mapping(names, binding)
     except ProtocolError as err:
         raise ProtocolError(f"node {node}: TPDO{i + 1} {list(names)}: {err}") from err
 
