@@ -84,9 +84,11 @@ def master_config(cfg: HilConfig) -> MasterConfig:
 class BusLink:
     """The controller's DriveLink over CANopen: ``sample`` = SYNC + TPDOs, ``command`` = RPDOs.
 
-    After each ``sample``: ``stale`` (a joint's TPDOs missing: the runner holds the last command)
-    and ``skipped`` (realtime: ticks skipped before this SYNC, a stall of the master; the
-    runner moves the trajectory on by as many cycles, recorded as missed).
+    After each ``sample``: ``stale`` (a joint's TPDOs missing: the runner holds the last command),
+    ``late`` (realtime: the SYNC left over half a period after its tick, so the sample is not of
+    this cycle's instant: held the same way) and ``skipped`` (realtime: ticks skipped before this
+    SYNC, a stall of the master; the runner moves the trajectory on by as many cycles, recorded
+    as missed).
     """
 
     #: timing rows beyond the run's cycles (the shutdown's cycles, a hold at the end)
@@ -96,7 +98,9 @@ class BusLink:
         self.master = master
         self.transport = transport
         self.stale = False
+        self.late = False
         self.skipped = 0
+        self.late_cycles = 0  # complete samples set aside as late
         self.realtime = master.config.mode == ClockMode.REALTIME
 
     def prepare(self, cycles: int) -> None:
@@ -115,9 +119,12 @@ class BusLink:
     def sample(self) -> DriveMeasurements:
         s = self.master.sync_and_collect()
         self.stale = not s.complete
+        self.late = s.late
         self.skipped = s.ticks_skipped
         if self.stale:
             self.master.cycle.raise_if_missing(s)
+        elif s.late:
+            self.late_cycles += 1
         return s.measurements  # stale joints are NaN; the runner skips the sample (never reused)
 
     def command(self, commands: DriveCommands) -> None:
@@ -134,6 +141,7 @@ class BusLink:
         if timing is not None:
             out["timing"] = {**timing.summary(), "late_syncs": int(c.late_syncs),
                              "skipped_ticks": int(c.skipped_ticks), "stale_cycles": int(c.stale_cycles),
+                             "late_cycles": int(self.late_cycles),
                              "missing_tpdos": int(c.missing_tpdos), "late_tpdos": int(c.late_tpdos),
                              "longest_stale_ms": round(c.longest_stale_s * 1e3, 3)}
         return out

@@ -23,13 +23,15 @@ Clocks:
 * ``realtime``: a thread advances the plant every ``period_s`` of ``time_fn`` time (the wall
   clock by default; with ``tick_s=None``, ``tick()`` makes the steps due) with the latest
   torques; SYNC only samples, exchanges PDOs and updates the torques. Held at rest until the
-  first SYNC (``hold_until_sync``), the plant then steps half a period off the SYNCs (see
-  ``_sync``).
+  first SYNC (``hold_until_sync``), the plant then steps between the SYNCs, :attr:`DriveHost.STEP_PHASE`
+  of a period after the earliest SYNC arrival (see ``_sync``): a SYNC up to that late samples the
+  state of its own tick, a later one the state of the next (the master sets such a sample aside).
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from collections import deque
@@ -112,6 +114,14 @@ class DriveHost:
         faults: the transport fault hooks (:class:`~firmware_sim.drive.fault_hooks.FaultHooks`).
     """
 
+    #: realtime: the plant step covering the period after a SYNC is computed this fraction of a
+    #: period after the SYNC's arrival, on the grid of the earliest arrivals. A SYNC comes late or on
+    #: time, never early (the master's ticks are exact), so the step sits past the middle: a SYNC
+    #: that the master sent up to half a period late (beyond that the master sets its sample aside)
+    #: plus 0.1 period of delivery jitter still samples the state of its own tick, and the step
+    #: (tens of µs) is done long before the next SYNC.
+    STEP_PHASE = 0.6
+
     def __init__(self, bus: can.BusABC, plant: PlantPort, node_ids: Sequence[int], period_s: float, *,
                  clock: Literal["lockstep", "realtime"] = "lockstep", od_path: str | Path | None = None,
                  log: logging.Logger | None = None, layout: Mapping[int, pdo.NodePdos] | None = None,
@@ -144,6 +154,8 @@ class DriveHost:
         self.time_fn = time_fn
         self._lock = threading.RLock()  # nodes and sending
         self._plant_lock = threading.Lock()
+        # realtime: the step schedule and the steps (plant thread, tick(), and a SYNC catching up)
+        self._step_lock = threading.Lock()
         self._tau = np.zeros(len(self.node_ids))
         self._stop = threading.Event()
         self._wake = threading.Event()  # the timer thread: a delayed frame was held, or stop
@@ -152,6 +164,7 @@ class DriveHost:
         # realtime plant steps at t0 + k * period_s (time_fn), counted, not summed: no drift
         self._plant_t0_s: float | None = None
         self._plant_k = 0
+        self._sync_grid_s: float | None = None  # realtime: the earliest SYNC arrival phase seen (a time of one)
         # realtime: the plant is held at rest (a braked arm) from start, and from hold_plant(),
         # until the next SYNC; otherwise it falls under gravity with zero torque during bring-up
         self.hold_until_sync = hold_until_sync
@@ -205,6 +218,7 @@ class DriveHost:
             t.join(timeout=2.0)
         self._threads.clear()
         self._plant_t0_s = None
+        self._sync_grid_s = None
         self._presample = None
         self.faults.discard_held()
 
@@ -222,8 +236,7 @@ class DriveHost:
                 except Exception as err:  # noqa: BLE001 - the timer must survive any bug
                     self._error(f"node {node.node_id} tick raised {err!r}")
         if self.clock == "realtime" and self.tick_s is None and self._plant_t0_s is not None:
-            for _ in range(self._plant_steps_due(now, catch_up=True)):
-                self._advance_plant()
+            self._run_due_steps(now, catch_up=True)
 
     def __enter__(self) -> DriveHost:
         return self.start()
@@ -349,13 +362,22 @@ class DriveHost:
     def _sync(self, now: float, counter: int | None = None) -> None:
         self.counters.syncs += 1
         if self._plant_held:
-            # brakes off. The steps fall half a period off the SYNCs: the one covering this period
-            # is computed half a period after this SYNC, so that every later SYNC samples the
-            # state of its own instant (a step due at the SYNC itself would race the sample,
+            # brakes off. The steps fall between the SYNCs: the one covering this period is
+            # computed STEP_PHASE of a period after this SYNC, so that every later SYNC samples
+            # the state of its own instant (a step due at the SYNC itself would race the sample,
             # which would then be a period old or not by chance) and the receive thread never
             # waits for a step in progress at a SYNC, the plant's lock and the interpreter's
-            self._plant_t0_s, self._plant_k = now - 0.5 * self.period_s, 1
-            self._plant_held = False
+            with self._step_lock:  # the plant thread resets a held schedule: not in between
+                self._plant_t0_s, self._plant_k = now - (1.0 - self.STEP_PHASE) * self.period_s, 1
+                self._sync_grid_s = now
+                self._plant_held = False
+        elif self._sync_grid_s is not None and self._plant_t0_s is not None:
+            with self._step_lock:
+                self._follow_earliest_sync(now)
+            # the steps due before this SYNC that the plant thread has not done yet (it was held
+            # up, e.g. the whole process stalled): done here first, or this SYNC would sample the
+            # state of an earlier tick than its own
+            self._run_due_steps(now)
         samples: list[JointSample | None] = [None] * len(self.node_ids)
         with self._plant_lock:
             pre, self._presample = self._presample, None
@@ -388,6 +410,19 @@ class DriveHost:
                 self._error(f"plant.advance() failed: {err!r}")
         else:
             self._tau = tau
+
+    def _follow_earliest_sync(self, now: float) -> None:
+        """Realtime: move the plant's step grid earlier when a SYNC comes earlier in its period
+        than any before (the first SYNC after a hold is often the latest of all: the master's
+        first cycle). Arrivals up to 0.3 period before the grid count as early; anything else is
+        a late SYNC, which must not move the grid."""
+        assert self._sync_grid_s is not None and self._plant_t0_s is not None
+        T = self.period_s
+        x = (now - self._sync_grid_s) / T
+        phase_s = (x - math.floor(x + 0.3)) * T  # in [-0.3 T, 0.7 T)
+        if phase_s < 0.0:
+            self._sync_grid_s += phase_s
+            self._plant_t0_s += phase_s
 
     # ------------------------------------------------------------------ threads
     def _rx_loop(self) -> None:
@@ -469,10 +504,17 @@ class DriveHost:
         self._plant_k += due
         return due
 
+    def _run_due_steps(self, now: float, *, catch_up: bool = False) -> None:
+        # one schedule, three callers (the plant thread, tick(), a SYNC): each step is done once
+        with self._step_lock:
+            if self._plant_t0_s is None:
+                return
+            for _ in range(self._plant_steps_due(now, catch_up=catch_up)):
+                self._advance_plant()
+
     def _plant_loop(self) -> None:
         while not self._stop.is_set():
-            for _ in range(self._plant_steps_due(self.time_fn())):
-                self._advance_plant()
+            self._run_due_steps(self.time_fn())
             assert self._plant_t0_s is not None
             delay = self._plant_t0_s + self._plant_k * self.period_s - self.time_fn()
             if delay > 0:

@@ -208,15 +208,18 @@ def _figures(summary: dict, *, where: str) -> dict[str, Any]:
     runs = summary.get("runs", {}).get("adaptive", {})
     failed = summary.get("failed")
     cycles = runs.get("cycles", 0)
-    missed = int(run.get("skipped_ticks", 0)) + int(run.get("stale_cycles", 0))
+    missed = int(run.get("skipped_ticks", 0)) + int(run.get("stale_cycles", 0)) + int(run.get("late_cycles", 0))
     late = run.get("sync_late_us") or {}
     tpdo = run.get("tpdo_after_sync_us") or {}
     cpu = run.get("master_cpu_us") or {}
     rpdo = run.get("rpdo_after_sync_us") or {}
     checks = {c["check"]: c["passed"] for c in t.get("checks", {}).get("adaptive", [])}
+    # the load identified as in lockstep: the run's own claim (|m_hat - m| / m within its tolerance)
+    identified = next((c for c in summary.get("claims", []) if c["claim"].startswith("m_hat ends within")), None)
     fig: dict[str, Any] = {
         "where": where, "cycles": cycles, "missed": missed, "late_syncs": run.get("late_syncs"),
         "skipped_ticks": run.get("skipped_ticks"), "stale_cycles": run.get("stale_cycles"),
+        "late_cycles": run.get("late_cycles"),
         "sync_late_us_p50": late.get("p50"), "sync_late_us_p99": late.get("p99"), "sync_late_us_max": late.get("max"),
         "tpdo_after_sync_us_p50": tpdo.get("p50"), "tpdo_after_sync_us_p99": tpdo.get("p99"),
         "tpdo_after_sync_us_max": tpdo.get("max"), "rpdo_after_sync_us_p50": rpdo.get("p50"),
@@ -224,6 +227,7 @@ def _figures(summary: dict, *, where: str) -> dict[str, Any]:
         "master_cpu_us_p99": cpu.get("p99"), "floor_ticks": floor.get("ticks"),
         "floor_late_ticks": floor.get("late_ticks"), "floor_late_us_p99": floor.get("late_us_p99"),
         "floor_late_us_max": floor.get("late_us_max"), "m_hat_final_kg": (runs.get("p_hat_final") or [None])[0],
+        "m_hat_rel_error": identified["measured"] if identified else None,
         "process": t.get("process"), "failed": failed["error"] if failed else None,
         "before_first_sync": run.get("before_first_sync"), "cyclic_phase": run.get("cyclic_phase"),
     }
@@ -231,7 +235,8 @@ def _figures(summary: dict, *, where: str) -> dict[str, Any]:
         values = list(checks.values())
         fig["checks"] = {"completed": failed is None and cycles > 0,
                          "missed_vs_floor": bool(values and values[0]),
-                         "sync_late_p99_vs_floor": bool(len(values) > 1 and values[1])}
+                         "sync_late_p99_vs_floor": bool(len(values) > 1 and values[1]),
+                         "load_identified": bool(identified and identified["passed"])}
     else:
         fig["note"] = ("no private network namespace here: the emulated drives ran in this process on the "
                        "virtual bus, which does not keep 1 kHz; reported, not checked")

@@ -44,7 +44,8 @@ from hilbridge.protocol import busload
 #: that meets it with a margin (the real-time run completes on a quiet machine but stopped once on
 #: a loaded one, a stall of the whole machine longer than the miss policy allows).
 OPEN_TARGETS = ("realtime_1khz.checks.completed", "realtime_1khz.checks.missed_vs_floor",
-                "realtime_1khz.checks.sync_late_p99_vs_floor", "peer_canopen.ratio_pass",
+                "realtime_1khz.checks.sync_late_p99_vs_floor", "realtime_1khz.checks.load_identified",
+                "peer_canopen.ratio_pass",
                 # issue 9: met in some quick runs, missed in others (the pairs' quartiles span tens of
                 # µs on the shared machine): not enforced until it holds with a margin
                 "telemetry_overhead_pass")

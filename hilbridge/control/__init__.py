@@ -1,8 +1,8 @@
 """The paper's control laws as pure step functions (no I/O): see ``laws``."""
 
 from hilbridge.control.laws import (
-    LAWS, ControllerParams, ControllerState, Desired, StepInfo, initial_state, make_params, step,
+    LAWS, ControllerParams, ControllerState, Desired, StepInfo, initial_state, make_params, missed, step,
 )
 
 __all__ = ["LAWS", "ControllerParams", "ControllerState", "Desired", "StepInfo", "initial_state",
-           "make_params", "step"]
+           "make_params", "missed", "step"]

@@ -48,7 +48,7 @@ equal the straightforward form within rounding (tests/science/test_control_refer
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal, NamedTuple
 
 import numpy as np
@@ -141,6 +141,17 @@ class ControllerState:
     cycle: int = 0
     torque_est: tuple[np.ndarray, np.ndarray] | None = None
     """(tau_hat, tau_dot_hat) of the previous cycle (joints without a torque sensor), N m and N m/s."""
+    prev_age: int = 1
+    """Periods from the sample of ``q_fine_prev`` (and ``torque_est``) to the next step's sample:
+    1, or more after cycles whose sample the controller did not get (:func:`missed`)."""
+
+
+def missed(state: ControllerState, cycles: int = 1) -> ControllerState:
+    """The state after ``cycles`` cycles without a sample for the controller (its TPDOs missing,
+    its SYNC late, ticks skipped): nothing is integrated, and the next step's velocity and
+    torque-rate differences span the whole gap, ``prev_age`` periods, instead of one (a restart
+    would keep the last estimate, a difference over one period would be off by the gap)."""
+    return replace(state, prev_age=state.prev_age + cycles, cycle=state.cycle + cycles)
 
 
 @dataclass(frozen=True, slots=True)
@@ -236,11 +247,14 @@ def torque_sensor_note(torque_sensors: tuple[bool, ...], node_ids: tuple[int, ..
             f"feedback there (K_p (tau - tau_d) feeds back the encoders' deflection times the model's K)")
 
 
-def estimate_torque(params: ControllerParams, state: ControllerState, meas: DriveMeasurements
+def estimate_torque(params: ControllerParams, state: ControllerState, meas: DriveMeasurements,
+                    dt_s: float | None = None, alpha: float | None = None
                     ) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray]]:
     """tau and tau_dot per joint: measured where ``params.torque_sensor``, else from the motor side,
     tau_hat = K (theta - q) (N m), tau_dot_hat its backward difference over the period through the
-    velocity filter (N m/s; 0 at the first cycle). Returns (tau, tau_dot, the estimator's state)."""
+    velocity filter (N m/s; 0 at the first cycle); ``dt_s``, ``alpha``: the difference's time and the
+    filter's gain when they span more than one period (:func:`missed`). Returns (tau, tau_dot, the
+    estimator's state)."""
     sensor = params.torque_sensor
     assert sensor is not None
     K = params.stiffness_nm_per_rad
@@ -249,7 +263,9 @@ def estimate_torque(params: ControllerParams, state: ControllerState, meas: Driv
         rate = np.zeros_like(tau_hat)
     else:
         prev, prev_rate = state.torque_est
-        rate = prev_rate + params.velocity_alpha * ((tau_hat - prev) / params.period_s - prev_rate)
+        dt = params.period_s if dt_s is None else dt_s
+        a = params.velocity_alpha if alpha is None else alpha
+        rate = prev_rate + a * ((tau_hat - prev) / dt - prev_rate)
     tau = np.where(sensor, np.asarray(meas.joint_torque_nm, dtype=float), tau_hat)
     tau_dot = np.where(sensor, np.asarray(meas.joint_torque_rate_nm_per_s, dtype=float), rate)
     return tau, tau_dot, (tau_hat, rate)
@@ -264,11 +280,16 @@ def step(params: ControllerParams, state: ControllerState, meas: DriveMeasuremen
     """
     k = state.cycle
     c = params.derived
+    age = state.prev_age
+    # the differences of the estimators span the gap since the last sample the controller had,
+    # through the first-order filter of that many periods: alpha_n = 1 - (1 - alpha)^n
+    dt_s, alpha = ((params.period_s, params.velocity_alpha) if age == 1 else
+                   (age * params.period_s, 1.0 - (1.0 - params.velocity_alpha) ** age))
     torque_est = None
     if params.torque_sensor is None:
         tau_in, tau_dot_in = meas.joint_torque_nm, meas.joint_torque_rate_nm_per_s
     else:  # joints without a torque sensor: tau from the motor side (the module docstring)
-        tau_in, tau_dot_in, torque_est = estimate_torque(params, state, meas)
+        tau_in, tau_dot_in, torque_est = estimate_torque(params, state, meas, dt_s, alpha)
     inputs = (_f64(meas.link_position_rad), _f64(meas.motor_position_rad), _f64(tau_in),
               _f64(tau_dot_in), _f64(desired.q), _f64(desired.v), _f64(desired.a))
     q, _, tau, tau_dot, _, _, _ = inputs
@@ -277,7 +298,7 @@ def step(params: ControllerParams, state: ControllerState, meas: DriveMeasuremen
     # velocity estimate, clamped desired state (reported), (23, 24) and b = a_r - Lambda s
     refs, desired_clamped, finite = kernels.references(
         *inputs, v_prev, v_prev if state.q_fine_prev is None else _f64(state.q_fine_prev), first,
-        c.joint_refs, params.period_s, params.velocity_alpha)
+        c.joint_refs, dt_s, alpha)
     if not finite:
         _raise_non_finite(tuple(zip(_INPUT_NAMES, inputs)), k)
 

@@ -13,13 +13,13 @@ import gc
 import resource
 import sys
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Callable, Protocol
 
 import numpy as np
 
 from hilbridge.config import HilConfig
-from hilbridge.control import Desired, initial_state, make_params, step
+from hilbridge.control import Desired, initial_state, make_params, missed, step
 from hilbridge.trajectory import SumOfSines
 from hilbridge.model.robot import RobotModel
 from hilbridge.protocol import signal_table
@@ -229,21 +229,25 @@ def run_law(cfg: HilConfig, robot: RobotModel, law: str, link: DriveLink, traj: 
             skipped = getattr(link, "skipped", 0)
             if skipped:
                 # realtime: the master skipped whole ticks (it stalled); the plant went on, and so
-                # does the trajectory: those cycles are missed (NaN rows), the velocity estimator
-                # restarts (its difference would span the gap)
+                # does the trajectory: those cycles are missed (NaN rows), and the estimators'
+                # next differences span the gap (control.missed)
                 hole = min(skipped, N - k)
                 rec.p_hat[k:k + hole] = state.p_hat
                 stale += hole
                 k += hole
-                state = replace(state, q_fine_prev=None)
+                state = missed(state, hole)
                 if k >= N:
                     break
-            if getattr(link, "stale", False):
-                # A sample with missing TPDOs is never fed to the controller nor reused: the
-                # previous command is held for this cycle, the miss is counted, and the velocity
-                # estimator restarts (its difference would span two periods).
+            if getattr(link, "stale", False) or getattr(link, "late", False):
+                # A sample with missing TPDOs is never fed to the controller nor reused, nor is one
+                # whose SYNC left more than half a period after its tick (realtime: the drives
+                # sampled the arm about a period away from the instant the controller would take it
+                # for, and one such sample differentiated over one period is a velocity spike of
+                # the arm's whole speed, enough to saturate the torque). The previous command is
+                # held for this cycle, the miss is counted, and the estimators' next differences
+                # span the gap (control.missed).
                 link.command(last_cmd)
-                state = replace(state, q_fine_prev=None, cycle=state.cycle + 1)
+                state = missed(state)
                 stale += 1
                 _record_measured(rec, k, N, meas)
                 rec.p_hat[k] = state.p_hat

@@ -7,8 +7,10 @@ Two clock modes:
 - ``REALTIME``: the SYNC goes out on the wall clock, tick k at ``t0 + k * period_s``
   (``time.perf_counter``): the cycle sleeps (receiving, in polling mode) until ``spin_s`` before
   the tick and spins on the clock to it (:func:`hilbridge.rt.wait_until`). A SYNC later than
-  half a period is counted late; a tick missed entirely (the cycle came a whole period after it)
-  is skipped and counted, and the next sample says how many were skipped (``ticks_skipped``).
+  half a period is counted late and its sample says so (``late``: the drives sampled nearer the
+  next tick; the controller does not take it for this one); a tick missed entirely (the cycle
+  came a whole period after it) is skipped and counted, and the next sample says how many were
+  skipped (``ticks_skipped``).
 
 A TPDO that does not arrive before the deadline is never replaced by an older one: the sample
 has NaN for its signals and ``fresh[j] = False`` and the caller decides. The miss policy
@@ -82,6 +84,11 @@ class CycleSample:
         complete: every joint is fresh.
         ticks_skipped: realtime: ticks skipped right before this SYNC (the cycle before it came a
             whole period late or more); 0 in lockstep.
+        late: realtime: the SYNC left more than half a period after its tick, so the drives
+            sampled the arm nearer the next tick than its own (a drive samples when the SYNC comes;
+            the emulator steps its plant between the ticks, see ``firmware_sim.drive.host``): not a
+            sample of this cycle's instant, which the controller must not take for one (the
+            runner holds the last command instead). Always False in lockstep.
     """
 
     cycle: int
@@ -91,6 +98,7 @@ class CycleSample:
     node_ids: tuple[int, ...]
     complete: bool = True
     ticks_skipped: int = 0
+    late: bool = False
 
     @property
     def stale_nodes(self) -> tuple[int, ...]:
@@ -359,8 +367,11 @@ class CyclicExchange:
         n_in = self._n_in
         decoded = self._decode(self._slots)  # the window is closed: the slots stay until the next SYNC
         skipped, self._skipped = self._skipped, 0
+        late = realtime and t_sync - self._due > 0.5 * self.period_s
+        if late:
+            counters.late_syncs += 1
         sample = CycleSample(self._cycle, t_sync, decoded.measurements, decoded.fresh, self._layout.node_ids,
-                             decoded.complete, skipped)
+                             decoded.complete, skipped, late)
         if decoded.complete:
             if self._any_misses:
                 self._reset_misses()
@@ -369,10 +380,6 @@ class CyclicExchange:
             self._count_misses(decoded, t_sync)
         self._t_prev_sync = t_sync
         self.last_sample = sample
-        if realtime:
-            late = t_sync - self._due
-            if late > 0.5 * self.period_s:
-                counters.late_syncs += 1
         if timing is not None:
             k = timing.n
             if k < timing.capacity:

@@ -25,7 +25,7 @@ from typing import Any
 import can
 import numpy as np
 
-from hilbridge.control import LAWS, Desired, initial_state, make_params, step
+from hilbridge.control import LAWS, Desired, initial_state, make_params, missed, step
 from hilbridge.errors import ConfigError, ProtocolError
 from hilbridge.master.emcy import EmcyRecord
 from hilbridge.master.layout import make_layout
@@ -111,7 +111,7 @@ def recompute(cfg: Any, robot: Any, law: str, traj: Any, run: ReplayedRun) -> di
                adapting=np.zeros(N), q_d=q_d)
     for k, c in enumerate(run.cycles):
         if not bool(np.all(c.fresh)):
-            state = replace(state, q_fine_prev=None, cycle=state.cycle + 1)
+            state = missed(state)  # as the runner does
             out["p_hat"][k] = state.p_hat
             continue
         meas = DriveMeasurements(**{name: getattr(c.measurements, name) for name in

@@ -230,8 +230,8 @@ def test_realtime_clock_advances_without_sync(make_bus, clock):
 
 def test_realtime_plant_held_until_the_first_sync(make_bus, clock):
     """Realtime: from start (and from hold_plant(), what a reset of the drives does) the plant is
-    held at rest until the next SYNC, like a braked arm; then it steps half a period off the
-    SYNCs: the step of the first period half a period after the SYNC."""
+    held at rest until the next SYNC, like a braked arm; then it steps between the SYNCs: the
+    step of the first period STEP_PHASE (0.6) of a period after the SYNC."""
     drive_bus, master_bus = make_bus(), make_bus()
     plant = FakePlant(3)
     period_s = 0.002
@@ -245,7 +245,7 @@ def test_realtime_plant_held_until_the_first_sync(make_bus, clock):
         t_sync = clock.now_s
         clock.set(t_sync + 0.25 * period_s)
         host.tick()
-        assert plant.advances == []  # the first step is half a period after the SYNC
+        assert plant.advances == []  # the first step is 0.6 period after the SYNC
         clock.set(t_sync + 0.75 * period_s)
         host.tick()
         assert len(plant.advances) == 1
@@ -262,6 +262,69 @@ def test_realtime_plant_held_until_the_first_sync(make_bus, clock):
         clock.set(t_sync + 3.75 * period_s)
         host.tick()
         assert len(plant.advances) == 15
+    drive_bus.shutdown()
+    master_bus.shutdown()
+
+
+def test_realtime_plant_grid_follows_the_earliest_sync(make_bus, clock):
+    """The step grid is set by the first SYNC after the brakes and moves earlier when a SYNC comes
+    earlier in its period (the first is often the latest: the master's first cycle); a late SYNC
+    (past the middle of its period) does not move it, and samples the state of the next tick."""
+    drive_bus, master_bus = make_bus(), make_bus()
+    plant = FakePlant(3)
+    T = 0.002
+    with DriveHost(drive_bus, plant, NODES, T, clock="realtime", tick_s=None, time_fn=clock) as host:
+        peer = Peer(master_bus)
+        host.tick()
+        peer.send(codec.encode_sync())  # the first SYNC, 0.2 T later than the ones after it
+        peer.settle()
+        t1 = clock.now_s
+        clock.set(t1 + 0.65 * T)
+        host.tick()
+        assert len(plant.advances) == 1  # step 1 at t1 + 0.6 T
+        clock.set(t1 + 0.8 * T)
+        peer.send(codec.encode_sync())  # 0.2 T earlier in its period: the grid moves by that much
+        peer.settle()
+        clock.set(t1 + 1.45 * T)
+        host.tick()
+        assert len(plant.advances) == 2  # step 2 at t1 + 1.4 T (t1 + 1.6 T without the move)
+        clock.set(t1 + 1.8 * T + 0.5 * T)  # the next SYNC half a period late: past step 3 at 2.4 T?
+        host.tick()
+        assert len(plant.advances) == 2
+        peer.send(codec.encode_sync())  # late: must not move the grid back
+        peer.settle()
+        clock.set(t1 + 2.45 * T)
+        host.tick()
+        assert len(plant.advances) == 3  # step 3 at t1 + 2.4 T: the grid stayed
+        clock.set(t1 + 3.35 * T)
+        host.tick()
+        assert len(plant.advances) == 3
+        clock.set(t1 + 3.45 * T)
+        host.tick()
+        assert len(plant.advances) == 4
+    drive_bus.shutdown()
+    master_bus.shutdown()
+
+
+def test_realtime_sync_does_the_step_the_plant_thread_has_not(make_bus, clock):
+    """A SYNC that comes after a step fell due, with the step not done yet (the plant thread was
+    held up: a stall of the process), does it first: it samples the state of its own tick."""
+    drive_bus, master_bus = make_bus(), make_bus()
+    plant = FakePlant(3)
+    T = 0.002
+    with DriveHost(drive_bus, plant, NODES, T, clock="realtime", tick_s=None, time_fn=clock) as host:
+        peer = Peer(master_bus)
+        peer.send(codec.encode_sync())
+        peer.settle()
+        t1 = clock.now_s
+        clock.set(t1 + 1.05 * T)  # step 1 fell due at 0.6 T; nobody called tick()
+        assert plant.advances == []
+        peer.send(codec.encode_sync())
+        peer.settle()
+        assert len(plant.advances) == 1  # done by the SYNC, before it sampled
+        clock.set(t1 + 1.1 * T)
+        host.tick()
+        assert len(plant.advances) == 1  # and not again
     drive_bus.shutdown()
     master_bus.shutdown()
 

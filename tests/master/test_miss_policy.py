@@ -165,11 +165,14 @@ def test_sync_on_the_tick_and_a_stall_skips_whole_ticks(rig):
 def test_late_sync_counted(rig):
     clock, bus, make = rig
     cycle = make(max_stale_s=0.05)
-    cycle.sync_and_collect()
-    cycle.sync_and_collect()
+    assert not cycle.sync_and_collect().late
+    assert not cycle.sync_and_collect().late
     clock.advance(1.6 * PERIOD_S)  # into the next tick's second half, not a whole tick past it
-    cycle.sync_and_collect()
+    s = cycle.sync_and_collect()
     assert cycle.counters.late_syncs == 1 and cycle.counters.skipped_ticks == 0
+    assert s.late and s.complete  # every TPDO is in, but not of this tick's instant
+    clock.advance(0.8 * PERIOD_S)  # the next tick is 0.4 ms off: late, but on its own half
+    assert not cycle.sync_and_collect().late
 
 
 def test_timing_rows_preallocated_and_bounded(rig):
