@@ -10,20 +10,24 @@ before its first cycle and after its last, the telemetry's static parts and last
 the loop's). Quick: 6 pairs of 2000-cycle runs; full: 15 pairs of 5000. Returns (µs a cycle):
 
 - ``telemetry_overhead_us``: the control thread's CPU time with telemetry minus without, the
-  median of the pairs' differences: what the loop itself pays (the rows it keeps for the
-  telemetry, the row counter, the hand-overs of the interpreter lock, and what the telemetry's
-  work on the other core costs it through the shared caches and cores).
+  median of the pairs' differences: what the loop itself pays (the step's signals it puts into
+  the shared rows, the row counter, the monitor thread's rounds, and what the sender's work on
+  the other core costs it through the shared caches and cores).
   ``telemetry_overhead_quartiles_us``: the first and third quartile of the pairs' differences: the
   spread, which says whether the median can be trusted on this machine at this load.
   ``telemetry_overhead_pass``: the median within the issue's 10 µs (:data:`TARGET_US`).
 - ``telemetry_overhead_wall_us``: the same in wall time (median of the pairs): it also holds the
   waits for the interpreter lock and what the telemetry's threads take from a shared machine's cores.
-- ``telemetry_process_cpu_us``: the whole process's CPU time with minus without (median of the
-  pairs): everything the telemetry costs, on any thread (its own, rerun's encoder and file writer).
-- ``telemetry_thread_us_per_cycle``: the telemetry thread's own CPU time (its flushes).
+- ``telemetry_process_cpu_us``: the control process's CPU time with minus without (median of the
+  pairs): what the telemetry costs in the control process, on any thread (the loop's hand-over,
+  the monitor thread).
+- ``telemetry_sender_cpu_us_per_cycle``: the sender process's own CPU time (its imports, its
+  flushes; another process: not in the process figures above).
 - ``loop_us``: the loop's CPU time without telemetry, for scale.
-- ``telemetry_loop_stores_us``: what the loop does more with a telemetry, timed alone (it keeps
-  the step's info and counts the rows): the part of the overhead that is neither noise nor contention.
+- ``telemetry_handover_us``: what the loop does more with a telemetry, timed alone: ``put`` of a
+  real step's info into the shared rows (:mod:`hilbridge.telemetry.shared`): the part of the
+  overhead that is neither noise nor contention; ``loop_record_us``: the loop's own recording of
+  a cycle (the stores that land in the shared block with a telemetry), for scale.
 
 Each run is the runner's own loop (``run_law``), so the cost measured is the cost of the real path.
 """
@@ -71,8 +75,8 @@ class _TimedLink(DirectLink):
 
 
 def _one_run(cfg: Any, robot: Any, traj: Any, periods: int, spec: TelemetrySpec | None) -> tuple[float, float, float, float, int]:
-    """(control-thread CPU s, process CPU s, wall s of the cyclic phase, telemetry-thread CPU s,
-    cycles) of one run of the adaptive law."""
+    """(control-thread CPU s, process CPU s, wall s of the cyclic phase, the sender process's
+    CPU s, cycles) of one run of the adaptive law."""
     plant = build_plant(cfg, robot=robot)
     plant.reset_at_rest(traj(0.0)[0])
     link = _TimedLink(plant, cfg.control.period_s)
@@ -81,38 +85,60 @@ def _one_run(cfg: Any, robot: Any, traj: Any, periods: int, spec: TelemetrySpec 
         link.telemetry = tel  # type: ignore[attr-defined]
     rec = run_law(cfg, robot, "adaptive", link, traj, periods=periods)
     cpu, process, wall = link.cyclic()
-    thread = 0.0
+    sender = 0.0
     if tel is not None:
         tel.close()
-        tel.rec.disconnect()
-        thread = tel.thread_cpu_s
+        sender = tel.sender_cpu_s
         if tel.failed is not None or tel.sent != rec.cycles:
             raise RuntimeError(f"telemetry run incomplete: {tel.sent} of {rec.cycles} rows sent ({tel.failed})")
-    return cpu, process, wall, thread, rec.cycles
+    return cpu, process, wall, sender, rec.cycles
 
 
-def _stores_us(n_joints: int, reps: int = 20000) -> float:
-    """The loop's own extra per cycle with a telemetry, timed alone: the check, the kept step info
-    and the row counter, as ``run_law`` does them (median of blocks of 1000, µs)."""
+def handover_us(cfg: Any, robot: Any, cycles: int = 20000) -> dict[str, float]:
+    """What the loop itself does with a telemetry, timed alone (µs a cycle, median of blocks of
+    1000): ``put`` of a real step's info into the shared rows (five row stores, a flag, the row
+    counter) as ``run_law`` does it, and, for scale, the loop's own recording of a cycle without
+    telemetry (the run's four rows and p_hat: the stores the shared block takes over)."""
     import numpy as np
 
-    from hilbridge.experiment.runner import RunResult, StepRows
+    from hilbridge.control import Desired, initial_state, make_params, step
+    from hilbridge.experiment.runner import RunResult
+    from hilbridge.protocol import signal_table
+    from hilbridge.signals import DriveMeasurements
+    from hilbridge.telemetry.shared import SharedRows
 
-    rows = StepRows.allocate(reps, n_joints)
-    rec = RunResult(law="adaptive", period_s=0.001, trajectory_period_s=1.0, t=np.zeros(1), q_d=np.zeros((1, 1)),
-                    q=np.zeros((1, 1)), s=np.zeros((1, 1)), tau=np.zeros((1, 1)), tau_m=np.zeros((1, 1)),
-                    p_hat=np.zeros((1, 1)))
-    info = object()  # what is kept is a reference: its content does not matter to the cost
-    blocks = []
-    infos = rows.infos
-    for b in range(0, reps, 1000):
-        t0 = time.perf_counter()
-        for k in range(b, b + 1000):
-            if rows is not None:
-                infos[k] = info
-            rec.rows = k + 1
-        blocks.append((time.perf_counter() - t0) / 1000)
-    return statistics.median(blocks) * 1e6
+    n = robot.n
+    params = make_params(cfg, robot, "adaptive")
+    zeros = np.zeros(n)
+    meas = DriveMeasurements(**{s.name: zeros for s in signal_table.MEASURED if s.needed and not s.integer})
+    _, _, info = step(params, initial_state(params), meas, Desired(zeros, zeros, zeros))
+    m = len(params.unknown_columns)
+    rec = RunResult(law="adaptive", period_s=0.001, trajectory_period_s=1.0, t=np.zeros(cycles),
+                    q_d=np.zeros((cycles, n)), q=np.full((cycles, n), np.nan), s=np.full((cycles, n), np.nan),
+                    tau=np.full((cycles, n), np.nan), tau_m=np.full((cycles, n), np.nan),
+                    p_hat=np.full((cycles, m), np.nan))
+    shared = SharedRows(rec, m)
+    try:
+        put, record = [], []
+        p_hat = np.zeros(m)
+        for b in range(0, cycles, 1000):
+            t0 = time.perf_counter()
+            for k in range(b, b + 1000):
+                shared.put(k, info)
+            t1 = time.perf_counter()
+            for k in range(b, b + 1000):
+                rec.q[k] = meas.link_position_rad
+                rec.s[k] = info.s
+                rec.tau[k] = meas.joint_torque_nm
+                rec.tau_m[k] = info.tau_d
+                rec.p_hat[k] = p_hat
+            t2 = time.perf_counter()
+            put.append((t1 - t0) / 1000)
+            record.append((t2 - t1) / 1000)
+    finally:
+        shared.close()
+    return {"telemetry_handover_us": round(statistics.median(put) * 1e6, 2),
+            "loop_record_us": round(statistics.median(record) * 1e6, 2)}
 
 
 def _quartiles(values: list[float]) -> tuple[float, float, float]:
@@ -158,9 +184,9 @@ def measure(quick: bool = False) -> dict[str, Any]:
         "telemetry_overhead_quartiles_us": [q1, q3],
         "telemetry_overhead_wall_us": round(statistics.median(wall) * us, 2),
         "telemetry_process_cpu_us": round(statistics.median(process) * us, 2),
-        "telemetry_thread_us_per_cycle": round(statistics.median(threads) * us, 2),
+        "telemetry_sender_cpu_us_per_cycle": round(statistics.median(threads) * us, 2),
         "loop_us": round(statistics.median(off_loop) * us, 2),
-        "telemetry_loop_stores_us": round(_stores_us(robot.n), 2),
+        **handover_us(cfg, robot),
         "telemetry_pairs": pairs,
         "telemetry_cycles_per_run": int(round(seconds / cfg.control.period_s)),
         "telemetry_overhead_pass": bool(med <= TARGET_US),
@@ -171,34 +197,57 @@ def measure(quick: bool = False) -> dict[str, Any]:
 TARGET_US = 10.0
 
 
-def realtime(quick: bool = False) -> dict[str, Any]:
+#: the figures of a real-time run kept per round (hilbridge.benchmarks.realtime's names)
+_RT_KEYS = ("cycles", "missed", "late_syncs", "skipped_ticks", "stale_cycles", "late_cycles", "sync_late_us_p50",
+            "sync_late_us_p99", "sync_late_us_max", "rpdo_after_sync_us_p99", "floor_late_us_p99", "m_hat_rel_error",
+            "failed")
+
+
+def realtime(quick: bool = False, *, rounds: int = 1, seconds: float | None = None) -> dict[str, Any]:
     """The real-time 1 kHz run of :mod:`hilbridge.benchmarks.realtime` (every means, firmware-sim in
-    its own process, in a private network namespace) twice, one after the other: without telemetry
-    and with ``--rerun save FILE``; each one's figures (missed cycles, SYNC lateness, the floor of
-    the same run, its checks), and for the run with telemetry the recording's rows against its
-    cycles (``telemetry_rows``: the cycles of the recording's ``adaptive/joint/<first>/position``).
-    Quick: 5 s each (2 s of floor); full: 60 s (5 s of floor). Not in :func:`measure`: it takes
-    the quiet machine's real time, so it runs when asked (``--realtime``)."""
+    its own process, in a private network namespace) without telemetry and with ``--rerun save
+    FILE``, one after the other, ``rounds`` times (which goes first alternates: the load of a
+    shared machine drifts over minutes). Per round and variant the run's figures (missed cycles,
+    SYNC lateness, the floor of the same run, its checks) and for the run with telemetry the
+    recording's rows against its cycles (``telemetry_rows``: the cycles of the recording's
+    ``adaptive/joint/<first>/position``); over the rounds the totals and
+    ``missed_ratio_with_to_without``. Quick: 5 s each (2 s of floor); full: 60 s (5 s of floor);
+    ``seconds`` overrides. Not in :func:`measure`: it takes the quiet machine's real time, so it
+    runs when asked (``--realtime``)."""
     from hilbridge.benchmarks import realtime as rt
     from hilbridge.telemetry import entities as ent
     from hilbridge.telemetry import readback
 
-    seconds, floor_s = (5.0, 2.0) if quick else (60.0, 5.0)
-    with tempfile.TemporaryDirectory(prefix="hilbridge-rt-telemetry-") as tmp:
-        rrd = Path(tmp) / "telemetry.rrd"
-        hb: list[str] = list(rt.MEANS_ALL["hb"] or [])
-        with_telemetry = dict(rt.MEANS_ALL, hb=[*hb, "--rerun", "save", str(rrd)])
-        figures = rt.compare({"without_telemetry": rt.MEANS_ALL, "with_telemetry": with_telemetry}, seconds, floor_s)
-        if figures is None:
-            return {"realtime_telemetry": {"note": "no private network namespace here (tools/netns-run): not run"}}
-        on = figures["with_telemetry"]
-        rows = 0
-        if rrd.exists():
-            joint = load_config().robot.joints[0].name
-            rows = len(readback.read(rrd).cycles.get(ent.joint("adaptive", joint, "position"), ()))
-        on["telemetry_rows"] = rows
-        on["telemetry_complete"] = bool(rows > 0 and rows == on["cycles"])
-    return {"realtime_telemetry": figures}
+    seconds, floor_s = (seconds or (5.0 if quick else 60.0)), (2.0 if quick else 5.0)
+    joint = load_config().robot.joints[0].name
+    per_round: list[dict[str, Any]] = []
+    for i in range(rounds):
+        with tempfile.TemporaryDirectory(prefix="hilbridge-rt-telemetry-") as tmp:
+            rrd = Path(tmp) / "telemetry.rrd"
+            hb: list[str] = list(rt.MEANS_ALL["hb"] or [])
+            variants = {"without_telemetry": rt.MEANS_ALL,
+                        "with_telemetry": dict(rt.MEANS_ALL, hb=[*hb, "--rerun", "save", str(rrd)])}
+            order = list(variants) if i % 2 == 0 else list(reversed(variants))
+            figures = rt.compare({name: variants[name] for name in order}, seconds, floor_s)
+            if figures is None:
+                return {"realtime_telemetry": {"note": "no private network namespace here (tools/netns-run): not run"}}
+            got: dict[str, Any] = {"first": order[0]}
+            for name in variants:
+                fig = figures[name]
+                got[name] = {k: fig.get(k) for k in _RT_KEYS} | {"checks": fig.get("checks")}
+            on = got["with_telemetry"]
+            rows = len(readback.read(rrd).cycles.get(ent.joint("adaptive", joint, "position"), ())) if rrd.exists() else 0
+            on["telemetry_rows"] = rows
+            on["telemetry_complete"] = bool(rows > 0 and rows == on["cycles"])
+            per_round.append(got)
+    total = {name: sum(int(r[name]["missed"] or 0) for r in per_round) for name in ("without_telemetry", "with_telemetry")}
+    cycles = {name: sum(int(r[name]["cycles"] or 0) for r in per_round) for name in total}
+    return {"realtime_telemetry": {
+        "seconds_per_run": seconds, "rounds": per_round,
+        "missed_total": total, "cycles_total": cycles,
+        "missed_ratio_with_to_without": round(total["with_telemetry"] / total["without_telemetry"], 2)
+        if total["without_telemetry"] else None,
+        "telemetry_complete_every_round": all(r["with_telemetry"]["telemetry_complete"] for r in per_round)}}
 
 
 if __name__ == "__main__":
@@ -210,5 +259,11 @@ if __name__ == "__main__":
     ap.add_argument("--quick", action="store_true", help="short runs (6 pairs of 2 s instead of 15 of 5 s; 5 s of real time)")
     ap.add_argument("--realtime", action="store_true",
                     help="instead: the real-time 1 kHz run without and with --rerun save, one after the other")
+    ap.add_argument("--rounds", type=int, default=1, metavar="R",
+                    help="--realtime: R rounds of the two runs, the order alternating (default 1)")
+    ap.add_argument("--seconds", type=float, metavar="S", help="--realtime: S seconds each run (default 60, --quick 5)")
     args = ap.parse_args()
-    print(json.dumps(realtime(args.quick) if args.realtime else measure(quick=args.quick), indent=2))
+    if args.rounds < 1 or (args.seconds is not None and args.seconds <= 0):
+        ap.error("--rounds must be at least 1 and --seconds positive")
+    figures = realtime(args.quick, rounds=args.rounds, seconds=args.seconds) if args.realtime else measure(quick=args.quick)
+    print(json.dumps(figures, indent=2))

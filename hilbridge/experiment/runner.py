@@ -199,9 +199,11 @@ def run_law(cfg: HilConfig, robot: RobotModel, law: str, link: DriveLink, traj: 
                     tau_m=np.full((N, n), np.nan), p_hat=np.full((N, m), np.nan))
     prepare = getattr(link, "prepare", None)
     realtime = getattr(link, "realtime", False)
-    # a telemetry (hilbridge.telemetry) reads the rows from its own thread: the loop only records
+    # a telemetry (hilbridge.telemetry) reads the rows from shared memory in its own process: the
+    # run's arrays are rebound there before the first cycle, the loop only records (and puts the
+    # step's own signals, below)
     telemetry = getattr(link, "telemetry", None)
-    srows = rec.step_rows = StepRows.allocate(N, n) if telemetry is not None else None
+    srows = telemetry.rows(rec, robot) if telemetry is not None else None
     w0 = time.perf_counter()
     if prepare is not None:
         prepare(N)
@@ -265,7 +267,7 @@ def run_law(cfg: HilConfig, robot: RobotModel, law: str, link: DriveLink, traj: 
                 dclamped += int(info.desired_clamped.any())
                 adapting += int(info.adapting)
                 if srows is not None:
-                    srows.infos[k] = info  # copied into its rows by the telemetry's thread
+                    srows.put(k, info)  # the step's signals into the shared rows, then the row counter
             k += 1
             rec.rows = k
             if progress is not None and k >= next_report:

@@ -1,10 +1,10 @@
 """``--rerun spawn | connect URL | save FILE | serve | off``: where the telemetry of a command goes.
 
-The laws of a demo run in worker processes; each worker streams its own law (a
-:class:`~hilbridge.telemetry.stream.RunTelemetry`) into the same recording (one recording id,
-the laws told apart by entity path):
+The laws of a demo run in worker processes; each law's run streams (a
+:class:`~hilbridge.telemetry.stream.RunTelemetry` and its sender process) into the same
+recording (one recording id, the laws told apart by entity path):
 
-- ``save FILE``: each worker writes ``.FILE.parts/<law>.rrd`` beside FILE; when the command
+- ``save FILE``: each law's sender writes ``.FILE.parts/<law>.rrd`` beside FILE; when the command
   ends (also on failure or Ctrl-C: nothing is lost) the parts are merged into FILE with the
   default blueprint and removed. The demo does this by default into ``<out>/telemetry.rrd``.
 - ``connect URL``: every worker connects to a viewer or server at URL (``rerun+http://.../proxy``);
@@ -34,8 +34,8 @@ from hilbridge.rerunio import (DEFAULT_FILE, MODES, add_arguments, free_port, ho
 
 APPLICATION_ID = "hilbridge"
 #: how often a run's new rows are sent (s): the longest the issue allows (20-100 ms), because the
-#: cost of a flush is mostly fixed, whatever its rows (the telemetry thread's CPU per cycle is
-#: ``telemetry_thread_us_per_cycle`` of hilbridge.benchmarks.telemetry, docs/telemetry.md)
+#: cost of a flush is mostly fixed, whatever its rows (the sender process's CPU per cycle is
+#: ``telemetry_sender_cpu_us_per_cycle`` of hilbridge.benchmarks.telemetry, docs/telemetry.md)
 FLUSH_S = 0.1
 
 
@@ -220,15 +220,14 @@ def telemetry_maker(cfg: Any, robot: Any, *, inner: Callable[..., Any], inner_kw
 def wrap_factory(factory: Callable[..., Any], cfg: Any, spec: TelemetrySpec) -> Callable[..., Any]:
     @contextlib.contextmanager
     def wrapped(law: str, traj: Any) -> Iterator[Any]:
-        # before the drives are brought up: the first import of rerun holds the interpreter for a
-        # second or more on a loaded machine, which would starve the master's heartbeat thread
-        # (the drives fault on a heartbeat lost after bus.heartbeat_timeout_s)
-        prepared = prepare_run(spec, law, cfg)
+        # before the drives are brought up: the sender process's imports (rerun, pyarrow) and its
+        # sink get ready meanwhile, not while the drives run
+        sender = prepare_run(spec, law, cfg)
         tel = None
         link = None
         try:
             with factory(law, traj) as link:
-                tel = attach_run(prepared, law, cfg, link, flush_s=spec.flush_s)
+                tel = attach_run(sender, law, cfg, link, flush_s=spec.flush_s)
                 if tel is not None:
                     link.telemetry = tel
                 yield link
@@ -236,16 +235,17 @@ def wrap_factory(factory: Callable[..., Any], cfg: Any, spec: TelemetrySpec) -> 
             if tel is not None:  # after the master's shutdown: its report is the last event
                 report = getattr(getattr(link, "master", None), "shutdown_report", None)
                 tel.close(f"drives left safe: {report}" if report is not None else None)
-            if prepared is not None:
-                prepared[0].disconnect()
+            elif sender is not None:  # started, never attached: it ends without a row
+                sender.finish(5.0)
+                sender.kill()
 
     return wrapped
 
 
 def open_stream(spec: TelemetrySpec, name: str) -> Any:
-    """The recording stream of one part (a law) as ``spec`` says: ``<target>/<name>.rrd`` or the URL.
-    Made in a thread off the real-time policy and CPU: the threads rerun starts for the stream (its
-    encoder, the file or network sink) inherit that thread's, not the cycle thread's."""
+    """A recording stream of one part as ``spec`` says (``<target>/<name>.rrd`` or the URL), in
+    this process (the live runs' streams are their sender processes'). Made in a thread off the
+    real-time policy and CPU: the threads rerun starts for the stream inherit that thread's."""
     import rerun as rr
 
     def make() -> Any:
@@ -259,32 +259,29 @@ def open_stream(spec: TelemetrySpec, name: str) -> Any:
     return in_background_thread(make)
 
 
-def prepare_run(spec: TelemetrySpec, law: str, cfg: Any) -> tuple[Any, Any] | None:
-    """The recording stream of one law (its sink as ``spec`` says) and its 3D view; None (said
-    once) if it cannot be made."""
+def prepare_run(spec: TelemetrySpec, law: str, cfg: Any) -> Any:
+    """The sender process of one law (:class:`~hilbridge.telemetry.stream.SenderProcess`), started
+    now; None (said once) if it cannot be started."""
     try:
-        from . import stream  # imported now (and rerun with it), not while the drives run
-        from .robot3d import robot3d_for
+        from .stream import SenderProcess
 
-        rec = open_stream(spec, law)
-        in_background_thread(stream.warm_up)
-        return rec, robot3d_for(law, cfg)
+        return SenderProcess(spec, law, cfg, flush_s=spec.flush_s)
     except Exception as err:  # noqa: BLE001 - telemetry never stops a run
         say(f"{law}: telemetry off: {type(err).__name__}: {err}")
         return None
 
 
-def attach_run(prepared: tuple[Any, Any] | None, law: str, cfg: Any, link: Any, *, flush_s: float = FLUSH_S) -> Any:
+def attach_run(sender: Any, law: str, cfg: Any, link: Any, *, flush_s: float = FLUSH_S) -> Any:
     """The :class:`RunTelemetry` of one law on its link (after bring-up: it watches the master)."""
-    if prepared is None:
+    if sender is None:
         return None
     try:
         from .stream import RunTelemetry
 
-        rec, robot3d = prepared
-        return RunTelemetry(rec, law, cfg, link, robot3d=robot3d, flush_s=flush_s)
+        return RunTelemetry(sender, law, cfg, link, flush_s=flush_s)
     except Exception as err:  # noqa: BLE001 - telemetry never stops a run
         say(f"{law}: telemetry off: {type(err).__name__}: {err}")
+        sender.kill()
         return None
 
 

@@ -1,277 +1,349 @@
-"""Live telemetry of one run: a thread that sends the run's new rows to rerun, off the control thread.
+"""Live telemetry of one run, the control process's side: shared rows, a monitor, the sender process.
 
 The control loop (:func:`hilbridge.experiment.runner.run_law`) records every cycle into rows
-allocated before the first cycle and publishes how many are complete (``RunResult.rows``, an
-index that only grows). :class:`RunTelemetry` wakes every ``flush_s`` (100 ms), reads the rows
-written since its last visit and sends them with ``rr.send_columns`` (one call per entity);
-it also samples what the master counts (frames, misses, the timing rows, EMCY, SDO aborts,
-the drives' NMT states) for the bus panel. The control thread pays the row stores it pays
-anyway, the extra :class:`~hilbridge.experiment.runner.StepRows` stores and one integer store
-a cycle, nothing else: it never waits for this thread nor for rerun. A failure here (a viewer
-gone, a full disk) turns the telemetry off with one line on stderr; the run goes on.
+allocated before the first cycle. With a telemetry those rows live in shared memory
+(:class:`~hilbridge.telemetry.shared.SharedRows`: the run's own arrays rebound there, the step's
+signals copied by ``put``, a row counter), and a separate process, the sender
+(:mod:`hilbridge.telemetry.sender`, spawned before the drives are brought up, niced, off the
+control CPU), reads the new rows every ``flush_s`` (100 ms) and does all the rerun work: the
+Arrow batches, ``send_columns``, the 3D view, the file or the viewer. The control thread never
+calls rerun, never waits for the sender, and no longer shares its interpreter lock with the
+flushes (0.1-0.6 ms each: a thread of the control process holding the lock that long delayed
+cycles, docs/telemetry.md).
+
+What stays in the control process is :class:`RunTelemetry`'s monitor thread: every ``flush_s``
+it copies the master's timing rows into the shared block and sends the master's counters
+(frames, misses, the drives' NMT states), the EMCY and SDO-abort events as small messages on
+the sender's stdin, never blocking (a full pipe: the counters wait for the next round). A few
+tens of µs a round with the lock held, instead of a flush's milliseconds.
+
+A failure of the sender (a viewer gone, a full disk, the process killed) turns the telemetry off
+with one line on stderr; the run goes on. A failure of the run (an exception, Ctrl-C, the
+control process killed) leaves the sender to send every row the loop wrote, then end: the
+recording is complete up to the failure.
 """
 
 from __future__ import annotations
 
+import os
+import select
+import signal
+import subprocess
 import sys
 import threading
 import time
+from collections import deque
 from typing import Any
 
-import numpy as np
-import rerun as rr
-
-from hilbridge.protocol import busload, codec
+from hilbridge.protocol import codec
 from hilbridge.protocol.constants import FunctionCode, describe
 from hilbridge.protocol.frames import Frame
 from hilbridge.rerunio import background_thread_settings
 
-from . import columns as col
-from . import entities as ent
-from .robot3d import Robot3D
+from .shared import ROWS, TIMING_ROWS, SharedRows, encode, send_nowait
 
 
 def say(text: str) -> None:
     print(f"[hilbridge] {text}", file=sys.stderr, flush=True)
 
 
-def _yield() -> None:
-    """Let go of the interpreter lock between the steps of a flush: the cycle thread, if it
-    waits for it, takes it now instead of after the interpreter's switch interval (5 ms), so
-    that a flush delays a cycle by one step's Python work at most, not by the whole flush's."""
-    time.sleep(0)
+class SenderProcess:
+    """The sender process of one law: started now (its imports and sink get ready while the
+    drives are brought up), told what to send on its stdin, heard on its stdout.
 
+    Args:
+        spec: the :class:`~hilbridge.telemetry.options.TelemetrySpec` (the sink).
+        law: the law's name; cfg: the run's config (pickled to the sender).
+        flush_s: how often it sends what came (s).
+    """
 
-def warm_up() -> None:
-    """Every kind of call a flush makes, once, into a throwaway recording in memory: the first
-    flush of a process pays rerun's and pyarrow's lazy imports and first calls (tens of ms here,
-    holding the interpreter lock); made before the drives are brought up, no cycle pays them."""
-    rec = rr.RecordingStream("hilbridge-warm-up", send_properties=False)
-    rec.memory_recording()
-    cycles = np.arange(3, dtype=np.int64)
-    block = col.Block(cycles, 0.001)
-    block.scalars("warm_up/scalars", np.zeros((3, 2)))
-    block.transforms("warm_up/transform", np.zeros(3), np.tile([0.0, 0.0, 0.0, 1.0], (3, 1)), "a", "b")
-    block.send(rec)
-    rec.send_columns("warm_up/state", indexes=col.index_columns(cycles[:1], 0.001),
-                     columns=rr.StateChange.columns(state=["x"]))
-    rec.send_columns("warm_up/events", indexes=col.index_columns(cycles[:1], 0.001),
-                     columns=rr.TextLog.columns(text=["x"], level=["INFO"]))
-    rec.flush(timeout_sec=5.0)
-    rec.disconnect()
+    def __init__(self, spec: Any, law: str, cfg: Any, *, flush_s: float):
+        self.law = law
+        self.proc = subprocess.Popen([sys.executable, "-m", "hilbridge.telemetry.sender"], stdin=subprocess.PIPE,
+                                     stdout=subprocess.PIPE, close_fds=True)
+        assert self.proc.stdin is not None and self.proc.stdout is not None
+        init = {"spec": spec, "law": law, "cfg": cfg, "flush_s": flush_s, "ppid": os.getpid()}
+        self.proc.stdin.write(encode(init))  # before the pipe goes non-blocking: it may be larger than one write
+        self.proc.stdin.flush()
+        self._in = self.proc.stdin.fileno()
+        self._out = self.proc.stdout.fileno()
+        os.set_blocking(self._in, False)
+        os.set_blocking(self._out, False)
+        self._buf = b""
+        self.ready = False
+        self.failed: str | None = None  # what the sender said went wrong
+        self.done: tuple[int, float] | None = None  # (rows sent, its CPU time s) when it ended normally
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def send(self, msg: object) -> bool:
+        """A message, or False (the pipe full, or the sender gone): never waits."""
+        if self.proc.stdin is None or self.proc.stdin.closed:
+            return False
+        return send_nowait(self._in, msg)
+
+    def poll(self) -> None:
+        """Read what the sender said (its stdout lines) without waiting."""
+        if self.proc.stdout is None or self.proc.stdout.closed:
+            return
+        while True:
+            try:
+                chunk = os.read(self._out, 4096)
+            except BlockingIOError:
+                break
+            except OSError:
+                chunk = b""
+            if not chunk:
+                break
+            self._buf += chunk
+        *lines, self._buf = self._buf.split(b"\n")
+        for raw in lines:
+            line = raw.decode(errors="replace")
+            if line == "ready":
+                self.ready = True
+            elif line.startswith("failed "):
+                self.failed = line[len("failed "):]
+            elif line.startswith("done "):
+                sent, cpu = line.split()[1:3]
+                self.done = (int(sent), float(cpu))
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def wait_ready(self, timeout_s: float) -> bool:
+        """Until the sender is ready, has failed or ended, or ``timeout_s`` (s) passed."""
+        end = time.monotonic() + timeout_s
+        while True:
+            self.poll()
+            if self.ready or self.failed is not None or not self.alive():
+                return self.ready
+            left = end - time.monotonic()
+            if left <= 0:
+                return False
+            select.select([self._out], [], [], min(left, 0.1))
+
+    def finish(self, timeout_s: float) -> bool:
+        """Tell the sender the run is over (a ``finish`` and the end of its stdin), wait until it
+        has sent the rest and ended (at most ``timeout_s``); False: it has not ended (it is left
+        to :meth:`kill`)."""
+        self.send(("finish",))
+        if self.proc.stdin is not None and not self.proc.stdin.closed:
+            try:
+                self.proc.stdin.close()
+            except OSError:  # the sender gone: what it did not read is lost with it
+                pass
+        end = time.monotonic() + timeout_s
+        while self.alive() and time.monotonic() < end:
+            self.poll()
+            select.select([self._out], [], [], 0.05)
+        self.poll()
+        return not self.alive()
+
+    def kill(self) -> None:
+        if self.alive():
+            try:
+                os.kill(self.proc.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            self.proc.wait(10)
+        if self.proc.stdout is not None:
+            self.proc.stdout.close()
 
 
 class RunTelemetry:
-    """Sends one law's run to a rerun recording stream from a background thread.
+    """One law's run: the shared rows, the monitor thread, the sender process.
 
     Args:
-        rec: the recording stream (its sink chosen by :mod:`hilbridge.telemetry.options`).
+        sender: the law's :class:`SenderProcess` (started before the drives were brought up).
         law: the law's name, the first element of every entity path.
-        cfg: the run's config (period, joints, bus budget).
+        cfg: the run's config (period, joints, nodes).
         link: the DriveLink; a ``BusLink`` (with ``master``) adds the bus and drive panels.
-        robot3d: the arm to animate (None: no 3D view).
-        flush_s: how often the thread sends what came (s).
+        flush_s: how often the monitor samples the master and the sender sends (s).
     """
 
-    def __init__(self, rec: rr.RecordingStream, law: str, cfg: Any, link: Any, *, robot3d: Robot3D | None = None,
-                 flush_s: float = 0.1):
-        self.rec = rec
+    #: the longest the end of a run waits for the sender's last rows (s): a viewer that stopped
+    #: reading must not hold the command up (the sender is then killed)
+    STOP_TIMEOUT_S = 30.0
+    #: the longest the first cycle waits for the sender's imports and sink (s); past it the run
+    #: starts anyway (the sender reads from row 0 whenever it comes)
+    READY_TIMEOUT_S = 30.0
+
+    def __init__(self, sender: SenderProcess, law: str, cfg: Any, link: Any, *, flush_s: float = 0.1):
+        self.sender = sender
         self.law = law
-        self.period_s = float(cfg.control.period_s)
-        self.joint_names: tuple[str, ...] = tuple(j.name for j in cfg.robot.joints)
         self.node_ids: tuple[int, ...] = tuple(cfg.node_ids)
         self.master = getattr(link, "master", None)
-        self.robot3d = robot3d
         self.flush_s = flush_s
-        self.adaptive = law == "adaptive"  # the other laws keep p_hat at zero: no adaptation panel
-        self.sent = 0  # rows sent so far
+        self.shared: SharedRows | None = None
         self.failed: str | None = None
-        self.thread_cpu_s = 0.0  # CPU time of the telemetry thread (s), once it has ended
-        self._run: Any = None
-        self._params: tuple[str, ...] = ()
-        self._p_true: np.ndarray | None = None
+        self.sent = 0  # rows the sender sent (known once it has ended)
+        self.sender_cpu_s = 0.0  # the sender process's CPU time (s), once it has ended
+        self.monitor_cpu_s = 0.0  # the monitor thread's CPU time (s), once the run has ended
+        self._rows_total = 0
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._states: dict[int, str | None] = {}
-        self._nmt: dict[int, int] = {}
-        self._emcy_seen = 0
-        self._events: list[tuple[str, str]] = []  # (level, text) from the network's threads
+        self._lock = threading.Lock()  # the monitor's round: its thread, or the end of the run
+        self._events: deque[tuple[str, str]] = deque()  # (level, text) not yet handed to the sender
         self._events_lock = threading.Lock()
-        self._bus_prev: tuple[float, int, int] | None = None
-        rate_hz = 1.0 / self.period_s
-        self._budget = busload.budget_for_layout(cfg.pdo_layout(), rate_hz, cfg.bus.bitrate_bit_per_s)
-        self._frames_per_cycle = len(self._budget.rows)
-        self._limit_percent = float(cfg.bus.pdo.load_limit_percent)
-        self._bitrate = float(cfg.bus.bitrate_bit_per_s)
+        self._emcy_seen = 0
+        self._timing_copied = 0
         if self.master is not None:
             for n in self.node_ids:  # SDO aborts, both directions (the client's own are recorded as sent)
                 self.master.network.subscribe(FunctionCode.SDO_TX + n, self._on_sdo)
 
     # --- called by the run (control thread) ---------------------------------------------------
-    def start(self, run: Any, robot: Any) -> None:
-        """Before the first cycle: the static parts, then the thread. Never raises."""
+    def rows(self, rec: Any, robot: Any) -> SharedRows | None:
+        """Before the first cycle: the run's rows into shared memory, the sender told where. The
+        loop calls ``put(k, info)`` on what this returns; None: telemetry off (said). Never raises."""
+        if self.failed is not None:
+            return None
         try:
-            self._run = run
-            self._params = tuple(robot.unknown_names)
-            self._p_true = np.asarray(robot.p_true_unknown, dtype=float)
-            col.log_series_names(self.rec, self.law, self.joint_names, self._params if self.adaptive else (),
-                                 bus=self.master is not None)
-            if self.robot3d is not None:
-                self.robot3d.log_static(self.rec)
-            self._bus_prev = self._bus_now()
+            if not self.sender.wait_ready(self.READY_TIMEOUT_S):
+                self._check_sender()
+                if self.failed is not None:
+                    return None
+            names = list(robot.unknown_names)
+            self.shared = SharedRows(rec, len(names))
+            layout = self.shared.layout
+            p_true = [float(v) for v in robot.p_true_unknown]
+            if not self.sender.send(("attach", self.shared.name, (layout.n_cycles, layout.n_joints, layout.n_params),
+                                     names, p_true, self.master is not None)):
+                raise RuntimeError("the sender took no message")
+            return self.shared
         except Exception as err:  # noqa: BLE001 - telemetry never stops a run
-            self._fail(err)
+            self._fail(f"{type(err).__name__}: {err}")
+            return None
+
+    def start(self, run: Any, robot: Any) -> None:
+        """Before the first cycle: the monitor thread. Never raises."""
+        if self.shared is None or self.failed is not None:
             return
+        self._round()  # the counters at the start: the first bus row's differences start here
         self._thread = threading.Thread(target=self._loop, name=f"telemetry-{self.law}", daemon=True)
         self._thread.start()
 
-    #: rows of the kept step infos copied at a time (StepRows.fill is Python per row: a few µs each)
-    FILL_ROWS = 32
-
-    #: the longest the end of a run waits for the thread's last flush (s): a viewer that stopped
-    #: reading must not hold the command up (the thread is a daemon)
-    STOP_TIMEOUT_S = 30.0
-
     def stop(self, run: Any) -> None:
-        """After the last cycle (or a failure): the thread sends the last rows and ends. Never raises."""
-        self._run = run
+        """After the last cycle (or a failure): the final row count, the last round of the
+        monitor, the run's arrays private again. Never raises."""
         self._stop.set()
         if self._thread is not None:
-            self._thread.join(self.STOP_TIMEOUT_S)
-            if self._thread.is_alive() and self.failed is None:
-                self.failed = "the viewer did not take the last rows in time"
-                say(f"{self.law}: telemetry: {self.failed} ({self.sent} of {int(run.rows)} cycles sent)")
+            self._thread.join(5.0)
+        shared = self.shared
+        if shared is None:
+            return
+        try:
+            self._rows_total = int(run.rows)
+            shared.publish(self._rows_total)
+            self._round()
+        except Exception as err:  # noqa: BLE001
+            self._fail(f"{type(err).__name__}: {err}")
+        finally:
+            shared.release_run()
 
     def close(self, note: str | None = None) -> None:
-        """After the master's shutdown: the last events (``note``: the shutdown report), then
-        flush the stream (at most 10 s: a viewer that went away does not hold the command up)."""
+        """After the master's shutdown: the last events (``note``: the shutdown report), then the
+        sender sends the rest and ends (at most :data:`STOP_TIMEOUT_S`). Never raises."""
         if self.master is not None:
             for n in self.node_ids:
                 self.master.network.unsubscribe(FunctionCode.SDO_TX + n, self._on_sdo)
-        if self.failed is None:
-            try:
-                if note:
-                    self._event("INFO", note)
-                self._send_events(np.array([max(self.sent - 1, 0)]))
-                self.rec.flush(timeout_sec=10.0)
-            except Exception as err:  # noqa: BLE001
-                self._fail(err)
+        try:
+            if note and self.failed is None:
+                self._event("INFO", note)
+                self._send_events()
+            ended = self.sender.finish(self.STOP_TIMEOUT_S)
+            if not ended and self.failed is None:
+                self._fail(f"the viewer did not take the last rows in time (the sender had not ended "
+                           f"{self.STOP_TIMEOUT_S:g} s after the run; {self._rows_total} cycles)")
+            self._check_sender()
+            if self.sender.done is not None:
+                self.sent, self.sender_cpu_s = self.sender.done
+        except Exception as err:  # noqa: BLE001
+            self._fail(f"{type(err).__name__}: {err}")
+        finally:
+            self.sender.kill()
+            if self.shared is not None:
+                self.shared.close()
 
-    # --- the thread ---------------------------------------------------------------------------
+    # --- the monitor --------------------------------------------------------------------------
     def _loop(self) -> None:
         background_thread_settings(holds_interpreter=True)  # never at the cycle thread's priority, on its CPU
         cpu0 = time.thread_time()
         try:
             while not self._stop.wait(self.flush_s):
-                if not self._flush_once():
-                    return
-            self._flush_once()
-        finally:
-            self.thread_cpu_s = time.thread_time() - cpu0
-
-    def _flush_once(self) -> bool:
-        if self.failed is not None:
-            return False
-        try:
-            self._send_rows()
-            return True
+                self._round()
         except Exception as err:  # noqa: BLE001 - telemetry never stops a run
-            self._fail(err)
-            return False
+            self._fail(f"{type(err).__name__}: {err}")
+        finally:
+            self.monitor_cpu_s = time.thread_time() - cpu0
 
-    def _fail(self, err: BaseException) -> None:
+    def _round(self) -> None:
+        """What the sender cannot read itself: the master's timing rows (into the block), its
+        counters and the events (messages)."""
+        with self._lock:
+            self._check_sender()
+            if self.failed is not None or self.shared is None:
+                return
+            master = self.master
+            if master is None:
+                return
+            shared = self.shared
+            rows = int(shared.header[ROWS])
+            timing = master.cycle.timing
+            if timing is not None:
+                a, b = self._timing_copied, min(int(timing.n), rows, shared.layout.n_cycles)
+                if b > a:
+                    x = shared.arrays
+                    x["sync_late"][a:b] = timing.sync_late_s[a:b]
+                    x["tpdo_after_sync"][a:b] = timing.tpdo_after_sync_s[a:b]
+                    x["rpdo_after_sync"][a:b] = timing.rpdo_after_sync_s[a:b]
+                    shared.header[TIMING_ROWS] = b
+                    self._timing_copied = b
+            n, c = master.network.counters, master.cycle.counters
+            nmt = {}
+            for node in self.node_ids:
+                seen = master.nmt.last_seen(node)
+                nmt[node] = None if seen is None else int(seen.state)
+            self.sender.send(("bus", time.perf_counter(), int(n.sent + n.received), int(c.cycles),
+                              (c.missing_tpdos, c.late_tpdos, c.late_syncs, c.skipped_ticks, c.stale_cycles), nmt, rows))
+            history = master.emcy.history
+            for record in history[self._emcy_seen:]:
+                self._event("WARN" if record.emcy.code == 0 else "ERROR", record.describe())
+            self._emcy_seen = len(history)
+            self._send_events()
+
+    def _send_events(self) -> None:
+        rows = int(self.shared.header[ROWS]) if self.shared is not None and self.shared.header is not None else 0
+        with self._events_lock:
+            while self._events:
+                level, text = self._events[0]
+                if not self.sender.send(("event", level, text[:2000], rows)):
+                    break  # the pipe is full: the next round
+                self._events.popleft()
+
+    def _check_sender(self) -> None:
+        """Say once when the sender failed or ended before its time."""
+        if self.failed is not None:
+            return
+        self.sender.poll()
+        if self.sender.failed is not None:
+            self._fail(self.sender.failed)
+        elif not self.sender.alive() and self.sender.done is None:
+            self.sender.poll()
+            if self.sender.failed is not None:
+                self._fail(self.sender.failed)
+            elif self.sender.done is None:
+                self._fail(f"the sender process {self.sender.pid} ended (exit status {self.sender.proc.returncode})")
+
+    def _fail(self, text: str) -> None:
         if self.failed is None:
-            self.failed = f"{type(err).__name__}: {err}"
-            say(f"{self.law}: telemetry off: {self.failed}")
+            self.failed = text
+            say(f"{self.law}: telemetry off: {text}")
 
-    def _send_rows(self) -> None:
-        run = self._run
-        a, b = self.sent, min(int(run.rows), len(run.q))
-        if b <= a:
-            return
-        cycles = np.arange(a, b, dtype=np.int64)
-        block = col.Block(cycles, self.period_s)
-        rows = slice(a, b)
-        meas = run.measured
-        signals = {"q": run.q[rows], "q_d": run.q_d[rows], "s": run.s[rows], "tau": run.tau[rows],
-                   "tau_m": run.tau_m[rows]}
-        if "motor_position_rad" in meas:
-            signals["theta"] = meas["motor_position_rad"][rows]
-        if "joint_torque_rate_nm_per_s" in meas:
-            signals["tau_dot"] = meas["joint_torque_rate_nm_per_s"][rows]
-        srows = run.step_rows
-        adapting = None
-        if srows is not None:
-            for c in range(a, b, self.FILL_ROWS):  # in slices: the lock let go between them
-                srows.fill(c, min(c + self.FILL_ROWS, b))
-                _yield()
-            signals.update(e=srows.q_error[rows], v_est=srows.v_est[rows], tau_d=srows.tau_d[rows],
-                           torque=srows.torque_clamped[rows], desired=srows.desired_clamped[rows])
-            adapting = srows.adapting[rows]
-        col.add_joints(block, self.law, self.joint_names, signals, between=_yield)
-        if self.adaptive:
-            col.add_adaptation(block, self.law, self._params, run.p_hat[rows], self._p_true, adapting)
-        timing = self.master.cycle.timing if self.master is not None else None
-        if timing is not None and timing.n >= b:  # the master writes a cycle's timing row before the run's row
-            law = self.law
-            block.scalars(ent.bus(law, "sync_late_us"), timing.sync_late_s[rows] * 1e6)
-            block.scalars(ent.bus(law, "tpdo_arrival_us"),
-                          np.stack([timing.tpdo_after_sync_s[rows], timing.rpdo_after_sync_s[rows]], axis=1) * 1e6)
-        _yield()
-        block.send(self.rec)
-        _yield()
-        if "statusword" in meas:
-            col.send_drive_states(self.rec, self.law, self.node_ids, cycles, self.period_s, meas["statusword"][rows],
-                                  self._states)
-        if self.robot3d is not None:
-            self.robot3d.send_block(self.rec, cycles, self.period_s, run.q[rows], signals.get("theta"))
-            _yield()
-        self.sent = b
-        self._send_bus(int(cycles[-1]))
-
-    # --- the bus panel --------------------------------------------------------------------------
-    def _bus_now(self) -> tuple[float, int, int]:
-        if self.master is None:
-            return (time.perf_counter(), 0, 0)
-        n = self.master.network.counters
-        return (time.perf_counter(), int(n.sent + n.received), int(self.master.cycle.counters.cycles))
-
-    def _send_bus(self, cycle: int) -> None:
-        """One row at ``cycle`` per flush: frames/s and the load since the last flush, the misses so far."""
-        master = self.master
-        if master is None:
-            return
-        law, block = self.law, col.Block(np.array([cycle]), self.period_s)
-        now = self._bus_now()
-        prev, self._bus_prev = self._bus_prev, now
-        if prev is not None and now[0] > prev[0]:
-            dt, frames, n_cycles = now[0] - prev[0], now[1] - prev[1], now[2] - prev[2]
-            # bits: the layout's worst case for the cyclic frames, a full 8-byte frame for any other
-            other = max(frames - n_cycles * self._frames_per_cycle, 0)
-            bits = n_cycles * self._budget.bits_per_cycle + other * busload.classic_frame_bits(8)
-            block.scalars(ent.bus(law, "frames_per_s"), np.array([frames / dt]))
-            block.scalars(ent.bus(law, "load_percent"), np.array([[100.0 * bits / (dt * self._bitrate),
-                                                                   100.0 * self._budget.load, self._limit_percent]]))
-        c = master.cycle.counters
-        block.scalars(ent.bus(law, "misses"), np.array(
-            [[c.missing_tpdos, c.late_tpdos, c.late_syncs, c.skipped_ticks, c.stale_cycles]], dtype=float))
-        block.send(self.rec)
-        self._send_nmt(np.array([cycle]))
-        self._send_events(np.array([cycle]))
-
-    def _send_nmt(self, at: np.ndarray) -> None:
-        assert self.master is not None
-        for n in self.node_ids:
-            seen = self.master.nmt.last_seen(n)
-            if seen is None or self._nmt.get(n) == int(seen.state):
-                continue
-            self._nmt[n] = int(seen.state)
-            self.rec.send_columns(ent.drive(self.law, n, "nmt"), indexes=col.index_columns(at, self.period_s),
-                                  columns=rr.StateChange.columns(state=[col.nmt_name(int(seen.state))]))
-
-    # --- events: EMCY (the master's history), SDO aborts (seen here), notes -----------------------
+    # --- events: SDO aborts (seen here), notes ------------------------------------------------
     def _on_sdo(self, frame: Frame, _stamp: float) -> None:
-        # the network's thread (or the cycle's poll): decode only aborts, keep the text for the thread
+        # the network's thread (or the cycle's poll): decode only aborts, keep the text for the monitor
         if not frame.data or frame.data[0] != 0x80:
             return
         try:
@@ -285,17 +357,5 @@ class RunTelemetry:
         with self._events_lock:
             self._events.append((level, text))
 
-    def _send_events(self, at: np.ndarray) -> None:
-        if self.master is not None:
-            history = self.master.emcy.history
-            for rec in history[self._emcy_seen:]:
-                self._event("WARN" if rec.emcy.code == 0 else "ERROR", rec.describe())
-            self._emcy_seen = len(history)
-        with self._events_lock:
-            events, self._events = self._events, []
-        for level, text in events:
-            self.rec.send_columns(ent.events(self.law), indexes=col.index_columns(at, self.period_s),
-                                  columns=rr.TextLog.columns(text=[text], level=[level]))
 
-
-__all__ = ["RunTelemetry", "say", "warm_up"]
+__all__ = ["RunTelemetry", "SenderProcess", "say"]
