@@ -7,8 +7,10 @@ Entities (one recording, the prefix ``drives``)::
 
     drives/plant/<joint>/position   [q, theta]             rad, link side: the plant's true state
     drives/plant/<joint>/velocity   [v, w]                 rad/s, link side (link, motor)
-    drives/plant/<joint>/torque     [tau, applied, limited] N m (spring torque, the drive's applied
-                                                           motor torque), 0/1 (0x6072 limit)
+    drives/plant/<joint>/torque     [tau, commanded, applied, limited]  N m (spring torque, the
+                                                           drive's command taken at the SYNC before
+                                                           its limit, its applied motor torque),
+                                                           0/1 (0x6072 limited it)
     drives/sync/interval_us         [since the last SYNC]  µs, the host's clock: SYNC arrival
     drives/node/<node>/cia402       StateChange            the axis's state, where it changes
     drives/node/<node>/nmt          StateChange            the node's NMT state, where it changes
@@ -44,7 +46,7 @@ from hilbridge.protocol.frames import Frame
 PREFIX = "drives"
 #: rows kept for the thread (about 16 s at 1 kHz; the thread takes them every 0.1 s)
 RING_ROWS = 1 << 14
-PLANT_SERIES = {"position": ("q", "theta"), "velocity": ("v", "w"), "torque": ("tau", "applied", "limited")}
+PLANT_SERIES = {"position": ("q", "theta"), "velocity": ("v", "w"), "torque": ("tau", "commanded", "applied", "limited")}
 
 
 def say(text: str) -> None:
@@ -66,6 +68,7 @@ class DriveRecorder:
         self.t_s = np.zeros(rows)
         self.q, self.v, self.theta, self.w = (np.zeros((rows, n)) for _ in range(4))
         self.tau, self.applied, self.limited = np.zeros((rows, n)), np.zeros((rows, n)), np.zeros((rows, n))
+        self.commanded = np.zeros((rows, n))
         self.cia402 = np.zeros((rows, n), dtype=np.int16)
         self.nmt = np.zeros((rows, n), dtype=np.int16)
         self.events: list[tuple[int, str, str]] = []  # (cycle, level, text), appended whole
@@ -81,6 +84,7 @@ class DriveRecorder:
         self.tau[r] = host.plant.joint_torque()
         for j, n in enumerate(self.node_ids):
             node = host.nodes[n]
+            self.commanded[r, j] = node.axis.commanded_torque_nm
             self.applied[r, j] = node.applied_torque_nm
             self.limited[r, j] = node.internal_limit
             self.cia402[r, j] = int(node.state)
@@ -259,7 +263,8 @@ class DriveTelemetry:
                 path = f"{PREFIX}/plant/{name}"
                 block.scalars(f"{path}/position", np.stack([r.q[rows, j], r.theta[rows, j]], axis=1))
                 block.scalars(f"{path}/velocity", np.stack([r.v[rows, j], r.w[rows, j]], axis=1))
-                block.scalars(f"{path}/torque", np.stack([r.tau[rows, j], r.applied[rows, j], r.limited[rows, j]], axis=1))
+                block.scalars(f"{path}/torque", np.stack([r.tau[rows, j], r.commanded[rows, j], r.applied[rows, j],
+                                                                   r.limited[rows, j]], axis=1))
             t = r.t_s[rows]
             # the first row's interval needs the row before it (the previous block's last)
             before = r.t_s[(a - 1) % r.capacity] if a > 0 else np.nan

@@ -241,6 +241,13 @@ class Cia402Axis:
                                                        follows_command=follows)
         return sw
 
+    @property
+    def commanded_torque_nm(self) -> float:
+        """The torque command taken at the last SYNC (N m, motor torque at the link side, from
+        0x2000 or 0x6071), before the state gate (zero torque outside Operation enabled) and the
+        0x6072 limit: what ``applied_torque_nm`` is made from. Read-only (the drive side's telemetry)."""
+        return self._command_nm
+
     def _update_torque(self, *, take_command: bool = False) -> None:
         """The applied torque and 0x6077 from the command taken at the last SYNC (``take_command``:
         this is the SYNC, take the command objects now), the limit and the state as they are."""

@@ -64,7 +64,7 @@ def test_the_drive_side_records_every_sync_with_the_plant_and_the_node_states(tm
         assert values.shape == (SYNCS, 2) and np.all(np.isfinite(values))
         assert abs(values[0, 0] - q0[j]) < 1e-3  # the plant starts at rest at the start pose
         _, torque = rec.scalars[f"drives/plant/{joint.name}/torque"]
-        assert np.all(torque[:, 1] == 0.0)  # not enabled: the drives apply no torque
+        assert torque.shape[1] == 4 and np.all(torque[:, 1:3] == 0.0)  # not enabled: no command, no torque
     _, interval = rec.scalars["drives/sync/interval_us"]
     assert np.isnan(interval[0, 0]) and np.all(interval[1:, 0] > 0)
     for node in cfg.node_ids:
@@ -93,3 +93,35 @@ def test_an_emcy_sent_is_an_event_with_its_meaning():
     r = DriveRecorder((1, 2), rows=8)
     r.emcy([codec.encode_emcy(2, EmcyCode.HEARTBEAT_LOST, 0x11), codec.encode_sync()])
     assert r.events == [(0, "ERROR", "node 2 sent EMCY 0x8130 (HEARTBEAT_LOST), error register 0x11")]
+
+
+def test_the_commanded_torque_is_recorded_before_the_drives_limit():
+    """5 N m commanded against a 0x6072 limit of 1.76 N m: the row holds the command (5 N m), the
+    torque applied (1.76 N m) and the limit flag."""
+    from types import SimpleNamespace
+
+    from firmware_sim.drive import DriveNode
+    from hilbridge.protocol import pdo
+    from hilbridge.protocol.constants import NmtCommand
+    from hilbridge.protocol.frames import Frame
+
+    node = DriveNode(5)
+    node.boot(0.0)
+    node.handle(codec.encode_nmt(NmtCommand.START, 5), 0.0)
+
+    def sdo(index, value):
+        node.handle(codec.sdo_download_expedited(5, index, 0, value.to_bytes(2, "little", signed=value < 0)), 0.0)
+
+    sdo(0x6072, 10)  # 1 % of 176 N m rated
+    for cw in (0x06, 0x07, 0x0F):
+        sdo(0x6040, cw)
+    node.handle(Frame(0x205, pdo.pack(pdo.RPDO_SINGLE, [500, 0x0F])), 0.0)  # 5 N m (0.01 N m a count)
+    sample = {"link_position_rad": 0.0, "motor_position_rad": 0.0, "joint_torque_nm": 0.0,
+              "joint_torque_rate_nm_per_s": 0.0}
+    node.on_sync(sample, 0.0)
+    assert node.axis.commanded_torque_nm == pytest.approx(5.0)
+    state = SimpleNamespace(q=np.zeros(1), v=np.zeros(1), theta=np.zeros(1), w=np.zeros(1))
+    host = SimpleNamespace(plant=SimpleNamespace(state=state, joint_torque=lambda: np.zeros(1)), nodes={5: node})
+    r = DriveRecorder((5,), rows=4)
+    r.record(host, 0.0)
+    assert r.commanded[0, 0] == pytest.approx(5.0) and r.applied[0, 0] == pytest.approx(1.76) and r.limited[0, 0] == 1
