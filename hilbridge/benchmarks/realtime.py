@@ -210,6 +210,8 @@ def _figures(summary: dict, *, where: str) -> dict[str, Any]:
     cycles = runs.get("cycles", 0)
     missed = int(run.get("skipped_ticks", 0)) + int(run.get("stale_cycles", 0)) + int(run.get("late_cycles", 0))
     late = run.get("sync_late_us") or {}
+    woke = run.get("woke_late_us") or {}  # the lateness split: waking late / the SYNC's own path
+    path = run.get("sync_path_us") or {}
     tpdo = run.get("tpdo_after_sync_us") or {}
     cpu = run.get("master_cpu_us") or {}
     rpdo = run.get("rpdo_after_sync_us") or {}
@@ -221,6 +223,8 @@ def _figures(summary: dict, *, where: str) -> dict[str, Any]:
         "skipped_ticks": run.get("skipped_ticks"), "stale_cycles": run.get("stale_cycles"),
         "late_cycles": run.get("late_cycles"),
         "sync_late_us_p50": late.get("p50"), "sync_late_us_p99": late.get("p99"), "sync_late_us_max": late.get("max"),
+        "woke_late_us_p50": woke.get("p50"), "woke_late_us_p99": woke.get("p99"),
+        "sync_path_us_p50": path.get("p50"), "sync_path_us_p99": path.get("p99"),
         "tpdo_after_sync_us_p50": tpdo.get("p50"), "tpdo_after_sync_us_p99": tpdo.get("p99"),
         "tpdo_after_sync_us_max": tpdo.get("max"), "rpdo_after_sync_us_p50": rpdo.get("p50"),
         "rpdo_after_sync_us_p99": rpdo.get("p99"), "master_cpu_us_p50": cpu.get("p50"),

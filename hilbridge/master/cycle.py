@@ -29,8 +29,9 @@ the cycle waits on an event (one thread hand-off per cycle). With the thread pau
 (:meth:`Network.pause_thread`, what :class:`~hilbridge.master.master.Master` does for the cyclic
 phase) the cycle receives itself with :meth:`Network.poll`: before the SYNC it dispatches what is
 queued (late TPDOs, EMCY, heartbeats: with the window closed, so they count and are recorded
-before the SYNC as the thread would have), and after the SYNC it polls until all TPDOs are in or
-the deadline passes. The TPDOs take the network's fast route in polling mode (stored in a slot
+before the SYNC as the thread would have; in realtime while it waits and spins for the tick, up
+to :attr:`CyclicExchange.POLL_GUARD_S` before it, so that the SYNC leaves at the tick), and after
+the SYNC it polls until all TPDOs are in or the deadline passes. The TPDOs take the network's fast route in polling mode (stored in a slot
 per TPDO, no ``Frame`` made); the decode is the layout's compiled decoder. The clock is read once
 after the SYNC and again only after a poll that returned without completing the set (each read
 is a syscall under User-Mode Linux).
@@ -187,6 +188,7 @@ class CyclicExchange:
         self._t0: float | None = None
         self._tick = 0
         self._due = math.nan  # the tick of the SYNC being prepared (realtime)
+        self._woke = math.nan  # when the wait for that tick ended (realtime)
         self._skipped = 0  # ticks skipped before the SYNC being prepared
         self._t_prev_sync: float | None = None
         self._cpu_row = -1  # the timing row whose RPDO send is still to be added to its CPU time
@@ -298,11 +300,22 @@ class CyclicExchange:
     def _wait_for_tick(self) -> None:
         # notifier thread running: sleep, then spin to the tick
         self._due = due = self._next_due(self._clock())
-        wait_until(due, self.spin_s, clock=self._clock)
+        self._woke = wait_until(due, self.spin_s, clock=self._clock)
+
+    #: realtime, polling: the spin to the tick stops looking at the bus this long before it (s):
+    #: a look is a system call or two (tens of µs on a loaded virtual machine), and the SYNC must
+    #: not wait for one
+    POLL_GUARD_S = 50e-6
 
     def _wait_for_tick_polling(self) -> None:
-        # receive while waiting for the tick (frames are handled as they come, window closed)
-        # until spin_s before it, spin to it, then dispatch what came in the spin
+        # Receive while waiting for the tick (frames are handled as they come, window closed)
+        # until spin_s before it; spin to it, still receiving until POLL_GUARD_S before it, then
+        # on the clock alone. Nothing is received between the tick and the SYNC: the SYNC's own
+        # path is the send (it was a drain of the socket too, which cost as much as the send).
+        # A frame that comes within the guard is handled after the SYNC, as one that comes right
+        # after it would be: an EMCY or heartbeat as usual; a TPDO of the previous cycle that late
+        # (over 0.95 period after its SYNC) is taken for this cycle's, the ambiguity every master
+        # has about a frame at the SYNC, now widened by the guard.
         clock = self._clock
         now = clock()
         self._due = due = self._next_due(now)
@@ -311,8 +324,14 @@ class CyclicExchange:
         while now < wake:
             poll(wake - now)
             now = clock()
+        last_look = due - self.POLL_GUARD_S
+        drained = 0
+        while now < last_look and drained < self.MAX_DRAIN:
+            drained += poll(0.0)
+            now = clock()
         while now < due:
             now = clock()
+        self._woke = now
 
     # --- the cycle ----------------------------------------------------------------------------
     def sync_and_collect(self, deadline_s: float | None = None) -> CycleSample:
@@ -333,7 +352,8 @@ class CyclicExchange:
             if realtime:
                 self._wait_for_tick_polling()
             cpu0 = time.thread_time() if cpu_now else 0.0
-            self._drain()
+            if not realtime:
+                self._drain()  # realtime: received in the wait for the tick
             network.service_periodic()  # the master's heartbeat, from this thread (see there)
             if self.emcy is not None and self.emcy.pending:
                 self.emcy.raise_if_fault()
@@ -385,6 +405,7 @@ class CyclicExchange:
             if k < timing.capacity:
                 if realtime:
                     timing.sync_late_s[k] = t_sync - self._due
+                    timing.woke_late_s[k] = self._woke - self._due
                 if decoded.complete:
                     timing.tpdo_after_sync_s[k] = t_done - t_sync
                 if cpu_now:

@@ -29,6 +29,9 @@ class CycleTiming:
 
     Attributes:
         sync_late_s: SYNC sent after its tick (NaN in lockstep: there is no tick).
+        woke_late_s: the wait for the tick ended after it (the previous cycle overran the
+            period, or the thread got the CPU late); ``sync_late_s - woke_late_s`` is the SYNC's
+            own path (what is received before it, the send). NaN in lockstep.
         tpdo_after_sync_s: the last TPDO of the cycle after its SYNC (NaN: incomplete cycle).
         rpdo_after_sync_s: the cycle's RPDOs sent after its SYNC (the path through the controller:
             past the period, the next SYNC is late).
@@ -39,12 +42,13 @@ class CycleTiming:
         dropped: cycles past the capacity (not kept).
     """
 
-    __slots__ = ("sync_late_s", "tpdo_after_sync_s", "rpdo_after_sync_s", "cpu_s", "n", "dropped", "capacity")
+    __slots__ = ("sync_late_s", "woke_late_s", "tpdo_after_sync_s", "rpdo_after_sync_s", "cpu_s", "n", "dropped", "capacity")
 
     def __init__(self, capacity: int):
         self.capacity = max(int(capacity), 0)
         # full(), not empty(): every page is touched now, not at the first store of the cyclic phase
         self.sync_late_s = np.full(self.capacity, math.nan)
+        self.woke_late_s = np.full(self.capacity, math.nan)
         self.tpdo_after_sync_s = np.full(self.capacity, math.nan)
         self.rpdo_after_sync_s = np.full(self.capacity, math.nan)
         self.cpu_s = np.full(self.capacity, math.nan)
@@ -56,6 +60,8 @@ class CycleTiming:
         n = self.n
         return {"cycles_timed": n, "cycles_not_timed": self.dropped,
                 "sync_late_us": percentiles_us(self.sync_late_s[:n]),
+                "woke_late_us": percentiles_us(self.woke_late_s[:n]),
+                "sync_path_us": percentiles_us(self.sync_late_s[:n] - self.woke_late_s[:n]),
                 "tpdo_after_sync_us": percentiles_us(self.tpdo_after_sync_s[:n]),
                 "rpdo_after_sync_us": percentiles_us(self.rpdo_after_sync_s[:n]),
                 "master_cpu_us": percentiles_us(self.cpu_s[:n])}

@@ -200,6 +200,43 @@ def test_timing_rows_preallocated_and_bounded(rig):
     assert summary["sync_late_us"]["max"] < 10  # within a few reads of the fake clock
 
 
+def test_realtime_frames_before_the_tick_are_handled_in_the_wait_not_taken_for_the_next_cycle(rig):
+    """The TPDOs of a SYNC that come after its deadline, before the next tick, are received in the
+    wait for that tick (window closed: counted late, recorded, never taken for the next cycle's)."""
+    clock, bus, make = rig
+    cycle = make(max_stale_s=0.05)
+    cycle.sync_and_collect()
+    bus.silent = {1}
+    assert not cycle.sync_and_collect().complete
+    bus.silent = set()
+    late = [m for node, m in bus._tpdos if node == 1]
+    bus._queue.extend(late)  # node 1's answers to that SYNC, past its deadline
+    before = cycle.counters.late_tpdos
+    s = cycle.sync_and_collect()
+    assert cycle.counters.late_tpdos == before + len(late)
+    assert s.complete and not bus._queue  # this cycle's own TPDOs, each taken once
+
+
+def test_lateness_split_into_waking_late_and_the_syncs_own_path(rig):
+    """A cycle that overran the period wakes late for the next tick (woke_late); what the master
+    does after waking until the SYNC is out is the SYNC's own path (sync_late - woke_late)."""
+    clock, bus, make = rig
+    cycle = make(max_stale_s=0.05)
+    timing = cycle.start_timing(8)
+    cycle.sync_and_collect()
+    cycle.send_commands(np.zeros(2))
+    clock.advance(1.3 * PERIOD_S)  # the controller took 1.3 periods: the next tick is 0.3 ms past
+    cycle.sync_and_collect()
+    cycle.send_commands(np.zeros(2))
+    assert timing.woke_late_s[0] < 5e-6
+    assert timing.woke_late_s[1] == pytest.approx(0.3 * PERIOD_S, abs=1e-5)
+    path = timing.sync_late_s[:2] - timing.woke_late_s[:2]
+    assert (path >= 0).all() and (path < 10e-6).all()  # a few reads of the fake clock
+    summary = timing.summary()
+    assert summary["woke_late_us"]["max"] == pytest.approx(300, abs=10)
+    assert summary["sync_path_us"]["max"] < 10
+
+
 def test_floor_counts_late_ticks_on_a_fake_clock():
     clock = FakeClock(step_s=1e-6)
     stalls = {10: 0.0028}  # the sleep before tick 9 takes 2.8 ms longer (its 0.2 ms of spin absorb part)
