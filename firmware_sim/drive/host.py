@@ -372,12 +372,12 @@ class DriveHost:
                 self._sync_grid_s = now
                 self._plant_held = False
         elif self._sync_grid_s is not None and self._plant_t0_s is not None:
-            with self._step_lock:
-                self._follow_earliest_sync(now)
+            self._follow_earliest_sync(now)
             # the steps due before this SYNC that the plant thread has not done yet (it was held
             # up, e.g. the whole process stalled): done here first, or this SYNC would sample the
-            # state of an earlier tick than its own
-            self._run_due_steps(now)
+            # state of an earlier tick than its own (looked at without the lock: it is rare)
+            if now >= self._plant_t0_s + self._plant_k * self.period_s:
+                self._run_due_steps(now)
         samples: list[JointSample | None] = [None] * len(self.node_ids)
         with self._plant_lock:
             pre, self._presample = self._presample, None
@@ -421,8 +421,10 @@ class DriveHost:
         x = (now - self._sync_grid_s) / T
         phase_s = (x - math.floor(x + 0.3)) * T  # in [-0.3 T, 0.7 T)
         if phase_s < 0.0:
-            self._sync_grid_s += phase_s
-            self._plant_t0_s += phase_s
+            with self._step_lock:  # the plant thread reads the schedule under it
+                self._sync_grid_s += phase_s
+                if self._plant_t0_s is not None:
+                    self._plant_t0_s += phase_s
 
     # ------------------------------------------------------------------ threads
     def _rx_loop(self) -> None:
@@ -460,7 +462,7 @@ class DriveHost:
 
     def _advance_plant(self) -> None:
         # Realtime: the sensors are read right after the step, not at the SYNC. The plant does not
-        # move between its steps, which fall half a period off the SYNCs, so this is the state of
+        # move between its steps, which fall between the SYNCs (STEP_PHASE), so this is the state of
         # the next SYNC's instant, and reading it here takes the sensor models and the sample's
         # conversion off the path from the SYNC to the TPDOs. A step after it replaces it; a SYNC
         # finding none (the first after a hold, a failed read) reads the sensors itself.
