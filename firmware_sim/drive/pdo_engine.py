@@ -216,7 +216,6 @@ class PdoEngine:
         for t in plan.tx:
             k, ttype = t.k, t.transmission_type
             if ttype == 1 and not t.start:  # every SYNC: the cyclic case, first
-                codec = t.codec
                 emit(Frame(t.cob_id, t.pack(values)))
                 counts[k] = 0
                 self._counters.tpdos_sent += 1

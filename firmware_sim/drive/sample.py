@@ -65,10 +65,6 @@ def joint_samples(meas: DriveMeasurements, n_joints: int) -> list[dict[str, floa
     return [{name: values[j] for name, values in present} for j in range(n_joints)]
 
 
-def _counts(x_rad: float) -> int:
-    return max(_I32_MIN, min(_I32_MAX, round(x_rad / POSITION_RAD_PER_COUNT)))
-
-
 def store_sample(store: ObjectStore, sample: JointSample, counters: NodeCounters, *,
                  period_s: float, previous_link_counts: int | None, plan: SamplePlan = _PLAN) -> int | None:
     """Write ``sample`` into ``store`` and return 0x6064 in counts (pass it back next period).
@@ -89,10 +85,11 @@ def store_sample(store: ObjectStore, sample: JointSample, counters: NodeCounters
             if plan is not _PLAN and name in _PLAN:
                 continue  # the plant senses it, this drive has no such sensor
             raise ProtocolError(f"sample has {name!r}, not a sensor signal of the table: {sorted(_PLAN)}") from None
-        for k in times:
-            resolution *= int(values[k])
-        for k in per:
-            resolution /= int(values[k])
+        if times or per:  # scaled by drive objects (0x6075, 0x608F, ...): most signals are not
+            for k in times:
+                resolution *= int(values[k])
+            for k in per:
+                resolution /= int(values[k])
         try:  # scaling.to_raw: round to nearest, saturate with a count, NaN/inf raise
             r = round(value / resolution)
         except (ValueError, OverflowError):
@@ -107,17 +104,20 @@ def store_sample(store: ObjectStore, sample: JointSample, counters: NodeCounters
     q = sample.get("link_position_rad")
     if q is None:
         return None
+    # counts of POSITION_RAD_PER_COUNT, saturated to int32, written out: every joint, every SYNC
     if plan is _PLAN:
-        link = _counts(q)
+        link = round(q / POSITION_RAD_PER_COUNT)
+        link = _I32_MAX if link > _I32_MAX else _I32_MIN if link < _I32_MIN else link
         values[_POS_ACT] = link
         theta = sample.get("motor_position_rad")
         if theta is not None:
-            values[_ADD_POS] = _counts(theta)
+            c = round(theta / POSITION_RAD_PER_COUNT)
+            values[_ADD_POS] = _I32_MAX if c > _I32_MAX else _I32_MIN if c < _I32_MIN else c
     else:  # the profile's own objects hold the positions (see sample_plan); 0x606C follows 0x6064
         link = int(values[_POS_ACT])
     if previous_link_counts is not None and period_s > 0:
         v = round((link - previous_link_counts) / period_s)
-        values[_VEL_ACT] = max(_I32_MIN, min(_I32_MAX, v))
+        values[_VEL_ACT] = _I32_MAX if v > _I32_MAX else _I32_MIN if v < _I32_MIN else v
     return link
 
 
