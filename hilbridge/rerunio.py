@@ -188,7 +188,7 @@ def serve_web_viewer(say: Callable[[str], None]) -> tuple[str, str, subprocess.P
     return url, web_url, proc
 
 
-def background_thread_settings(*, holds_interpreter: bool = False) -> None:
+def background_thread_settings(*, holds_interpreter: bool = False, keep_cpu: bool = False) -> None:
     """The calling thread off the cycle thread's real-time policy and CPU, on every CPU of the
     machine. ``rt.setup_process`` gives SCHED_FIFO and one CPU to the process's first thread, and
     every thread inherits them: a telemetry thread (and rerun's encoder and sink threads, started
@@ -202,15 +202,21 @@ def background_thread_settings(*, holds_interpreter: bool = False) -> None:
     lock, and the cycle thread, at the top priority, then waits for the lock behind a thread that
     does not run (a priority inversion; SYNCs 10 ms late were seen). At FIFO 1 only the real-time
     threads preempt it, and the cycle thread takes the lock at its next release. Every other
-    thread (rerun's, which work without the lock) goes to SCHED_OTHER. Linux only; elsewhere nothing."""
+    thread (rerun's, which work without the lock) goes to SCHED_OTHER.
+
+    ``keep_cpu``: the thread stays on the CPUs it inherited (the cycle thread's, with ``--cpu``):
+    a short lock holder there runs only while the cycle thread sleeps or waits for the lock, and
+    no real-time process of another CPU (the emulated drives) preempts it while it holds the lock.
+    Linux only; elsewhere nothing."""
     with contextlib.suppress(AttributeError, OSError, ValueError):
         policy = os.sched_getscheduler(0)
         if policy == os.SCHED_FIFO and holds_interpreter and os.sched_getparam(0).sched_priority > 1:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
         elif policy != os.SCHED_OTHER:
             os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-    with contextlib.suppress(AttributeError, OSError, ValueError):
-        os.sched_setaffinity(0, range(os.cpu_count() or 1))
+    if not keep_cpu:
+        with contextlib.suppress(AttributeError, OSError, ValueError):
+            os.sched_setaffinity(0, range(os.cpu_count() or 1))
 
 
 def in_background_thread(make: Callable[[], object]) -> object:

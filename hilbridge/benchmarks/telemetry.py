@@ -21,8 +21,9 @@ the loop's). Quick: 6 pairs of 2000-cycle runs; full: 15 pairs of 5000. Returns 
 - ``telemetry_process_cpu_us``: the control process's CPU time with minus without (median of the
   pairs): what the telemetry costs in the control process, on any thread (the loop's hand-over,
   the monitor thread).
-- ``telemetry_sender_cpu_us_per_cycle``: the sender process's own CPU time (its imports, its
-  flushes; another process: not in the process figures above).
+- ``telemetry_sender_cpu_us_per_cycle``: the sender process's own CPU time from the run's start
+  on (its flushes, rerun's threads; not its imports before the run; another process: not in the
+  process figures above).
 - ``loop_us``: the loop's CPU time without telemetry, for scale.
 - ``telemetry_handover_us``: what the loop does more with a telemetry, timed alone: ``put`` of a
   real step's info into the shared rows (:mod:`hilbridge.telemetry.shared`): the part of the
@@ -210,8 +211,8 @@ def realtime(quick: bool = False, *, rounds: int = 1, seconds: float | None = No
     shared machine drifts over minutes). Per round and variant the run's figures (missed cycles,
     SYNC lateness, the floor of the same run, its checks) and for the run with telemetry the
     recording's rows against its cycles (``telemetry_rows``: the cycles of the recording's
-    ``adaptive/joint/<first>/position``); over the rounds the totals and
-    ``missed_ratio_with_to_without``. Quick: 5 s each (2 s of floor); full: 60 s (5 s of floor);
+    ``adaptive/joint/<first>/position``); over the rounds whose two runs both completed the
+    totals and ``missed_ratio_with_to_without`` (the runs that did not complete counted apart). Quick: 5 s each (2 s of floor); full: 60 s (5 s of floor);
     ``seconds`` overrides. Not in :func:`measure`: it takes the quiet machine's real time, so it
     runs when asked (``--realtime``)."""
     from hilbridge.benchmarks import realtime as rt
@@ -240,10 +241,17 @@ def realtime(quick: bool = False, *, rounds: int = 1, seconds: float | None = No
             on["telemetry_rows"] = rows
             on["telemetry_complete"] = bool(rows > 0 and rows == on["cycles"])
             per_round.append(got)
-    total = {name: sum(int(r[name]["missed"] or 0) for r in per_round) for name in ("without_telemetry", "with_telemetry")}
-    cycles = {name: sum(int(r[name]["cycles"] or 0) for r in per_round) for name in total}
+    # the totals over the rounds whose two runs both completed (a run stopped by a stall of the
+    # machine has fewer cycles, not comparable); the others are counted
+    names = ("without_telemetry", "with_telemetry")
+    both = [r for r in per_round if all((r[name]["checks"] or {}).get("completed") for name in names)]
+    total = {name: sum(int(r[name]["missed"] or 0) for r in both) for name in names}
+    cycles = {name: sum(int(r[name]["cycles"] or 0) for r in both) for name in names}
     return {"realtime_telemetry": {
         "seconds_per_run": seconds, "rounds": per_round,
+        "rounds_both_completed": len(both),
+        "runs_not_completed": {name: sum(not (r[name]["checks"] or {}).get("completed") for r in per_round)
+                               for name in names},
         "missed_total": total, "cycles_total": cycles,
         "missed_ratio_with_to_without": round(total["with_telemetry"] / total["without_telemetry"], 2)
         if total["without_telemetry"] else None,

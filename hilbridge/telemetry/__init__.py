@@ -6,7 +6,10 @@ rows, the master's counters and timing rows) and is wired in by the commands (``
 runner reaches it only through the link's ``telemetry`` attribute, never by an import.
 
 - :mod:`.options`: ``--rerun spawn | connect URL | save FILE | serve | off`` and the command's session
-- :mod:`.stream`: one law's run -> rerun, from a background thread (``rr.send_columns``)
+- :mod:`.stream`: one law's run, the control process's side: the shared rows, the monitor
+  thread (the master's counters and events), the sender process's life
+- :mod:`.shared`: the run's rows in shared memory (the loop writes, the sender reads)
+- :mod:`.sender`: the sender process: the shared rows -> rerun (``send_record_batch``, the 3D view)
 - :mod:`.columns`, :mod:`.entities`: the entity layout, shared by a live run and a replayed log;
   the blueprint
 - :mod:`.robot3d`: the URDF in rerun, animated

@@ -18,7 +18,7 @@ What it reads: the run's rows in shared memory (:mod:`.shared`, the row counter 
 - ``("finish",)``: the run is over: send what is left, flush, end.
 
 It writes one line at a time on stdout: ``ready``, ``failed TEXT`` (then it ends: the control
-side says once that the telemetry is off), ``done ROWS CPU_S``. When its stdin ends without a
+side says once that the telemetry is off), ``done ROWS CPU_S`` (its CPU time from the attach on). When its stdin ends without a
 ``finish`` or its parent is gone (the control process killed), it sends every row the loop
 wrote and ends the same way: the recording is complete up to the failure. SIGINT and SIGTERM
 are ignored (a Ctrl-C reaches the whole process group): the control process tells it when to end.
@@ -98,6 +98,7 @@ class Sender:
             self.rec.connect_grpc(self.spec.target)
         self.robot3d = robot3d_for(self.law, cfg)
         self.reader: SharedReader | None = None
+        self.cpu_at_attach_s: float | None = None  # the process's CPU time (s) when the run's rows came
         self.params: tuple[str, ...] = ()
         self.p_true: np.ndarray | None = None
         self.sent = 0
@@ -112,6 +113,7 @@ class Sender:
         from . import columns as col
 
         self.bus = bool(bus)
+        self.cpu_at_attach_s = time.process_time()
         self.reader = SharedReader(name, Layout(*layout))
         self.params = tuple(params)
         self.p_true = np.asarray(p_true, dtype=float)
@@ -264,7 +266,6 @@ def main() -> int:
     init = read_message(stdin)
     if not isinstance(init, dict):
         return 2  # the control side went away before it said what to send
-    cpu0 = time.process_time()
     try:
         sender = Sender(init)
     except Exception as err:  # noqa: BLE001 - said by the control side, once
@@ -278,7 +279,9 @@ def main() -> int:
     except Exception as err:  # noqa: BLE001 - a viewer gone, a full disk: said by the control side
         say_line(f"failed {type(err).__name__}: {err}")
         return 0
-    say_line(f"done {sender.sent} {time.process_time() - cpu0:.6f}")
+    # the CPU time of the run's part (from the attach on): its imports and sink are before the run
+    since = sender.cpu_at_attach_s if sender.cpu_at_attach_s is not None else time.process_time()
+    say_line(f"done {sender.sent} {time.process_time() - since:.6f}")
     return 0
 
 

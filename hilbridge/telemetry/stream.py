@@ -268,7 +268,10 @@ class RunTelemetry:
 
     # --- the monitor --------------------------------------------------------------------------
     def _loop(self) -> None:
-        background_thread_settings(holds_interpreter=True)  # never at the cycle thread's priority, on its CPU
+        # below the cycle thread's priority, on its CPU: it runs in the cycle thread's idle time, and
+        # holds the interpreter lock there for a round (tens of µs) without another CPU's real-time
+        # process (the emulated drives) preempting it meanwhile
+        background_thread_settings(holds_interpreter=True, keep_cpu=True)
         cpu0 = time.thread_time()
         try:
             while not self._stop.wait(self.flush_s):
