@@ -9,10 +9,13 @@ python-can's generic path is made for every backend and pays for it on every fra
 * ``virtual`` send: a ``deepcopy`` of the message for every other bus on the channel.
 
 A :class:`BusPort` does the same work on the backends whose transport it knows, without the
-layers: on ``udp_multicast`` it reads the bus's own socket (``MSG_DONTWAIT``, ``select`` only when
-it has to wait) and writes python-can's datagram format directly (the same bytes as
-``pack_message``, checked byte for byte by the tests) from a socket of its own, whose datagrams
-the bus's socket filters out (multicast loopback hands every sender its own frames back: each
+layers: on ``udp_multicast`` it reads the bus's own socket with as few system calls as it can (a
+look without a wait is a ``poll``, a datagram there is one ``MSG_DONTWAIT`` receive, a wait of
+0.1 s or more a blocking receive bounded by ``SO_RCVTIMEO``, a shorter one ``select``) and gives the
+usual frame as a tuple without a ``can.Message`` (:meth:`BusPort.recv_frame`); it writes
+python-can's datagram format directly (the same bytes as ``pack_message``, checked byte for byte
+by the tests) from a socket of its own, connected to the group, whose datagrams the bus's socket
+filters out (multicast loopback hands every sender its own frames back: each
 would cost this process a wake-up, a receive and a decode, and the drives send four a cycle); on ``virtual`` it puts one message per
 receiver into python-can's queues as ``VirtualBus.send`` does, without the deep copy, and takes
 from its own queue. Every other backend (socketcan, pcan, ...) gets python-can's ``recv``/``send``
@@ -21,7 +24,9 @@ unchanged (what the ports buy: ``tools/bench``'s ``lockstep_cycles_per_s.virtual
 (``is_rx`` True, ``timestamp`` the receive time, ``time.time()``), so everything downstream
 (recording, routing) is unchanged. A port never changes the bus's settings (blocking mode,
 python-can's filters; a bus with filters set gets the generic path, which applies them) except
-for that socket filter on ``udp_multicast``, which hides from the bus only what its port sent.
+on ``udp_multicast`` for that socket filter, which hides from the bus only what its port sent, and
+the socket's receive timeout, which bounds only blocking receives (python-can never makes one: it
+selects first).
 
 The port reads private attributes of python-can's two bus classes (``_multicast._socket``,
 ``_send_destination``; ``queue``, ``channel``); :func:`open_port` checks them and falls back to
@@ -46,6 +51,9 @@ from can.interfaces.virtual import VirtualBus
 log = logging.getLogger(__name__)
 
 _new_message = can.Message.__new__
+
+#: what :meth:`BusPort.recv_frame` gives: ``(cob_id, data, timestamp)`` or python-can's message
+Received = tuple[int, bytes, float] | can.Message
 
 
 def make_message(cob_id: int, data: bytes | bytearray, timestamp: float, *, is_rx: bool,
@@ -92,6 +100,12 @@ class BusPort:
 
         Raises: whatever the backend raises (python-can's ``CanOperationError`` and the like)."""
         return self.bus.recv(timeout_s)
+
+    def recv_frame(self, timeout_s: float | None, *, expect_wait: bool = False) -> Received | None:
+        """As :meth:`recv`, except that a port that reads the usual frame cheaper without a
+        ``can.Message`` gives it as a tuple ``(cob_id, data, timestamp)``: an 11-bit classic data
+        frame (``data`` 0..8 bytes; ``timestamp`` the receive time, ``time.time()``). Anything else, and everything on this generic port, is the message."""
+        return self.recv(timeout_s, expect_wait=expect_wait)
 
     def send(self, msg: can.Message) -> None:
         """Put ``msg`` on the bus (python-can's ``send``; raises what it raises)."""
@@ -144,6 +158,10 @@ def pack_frame(cob_id: int, data: bytes | bytearray, timestamp: float) -> bytes:
     return b"".join((_HEAD, _F64.pack(timestamp), _MID, _COB[cob_id], _FLAGS, _LEN[len(data)], data, _TAIL))
 
 
+#: the shortest wait that a udp_multicast port makes with a blocking receive and SO_RCVTIMEO (s; see
+#: UdpMulticastPort._recv_blocking), shorter ones wait on select
+_BLOCKING_MIN_S = 0.1
+
 #: Linux SO_ATTACH_FILTER (asm-generic/socket.h; the socket module does not name it)
 _SO_ATTACH_FILTER = 26
 
@@ -178,13 +196,8 @@ class UdpMulticastPort(BusPort):
     def __init__(self, bus: UdpMulticastBus):
         super().__init__(bus)
         mc = bus._multicast  # noqa: SLF001 - checked by open_port
-        self._sock: socket.socket = mc._socket  # noqa: SLF001
+        self._setup_receive(mc._socket, mc.max_buffer, fd_ok=bus.protocol is can.CanProtocol.CAN_FD)  # noqa: SLF001
         self._dest = mc._send_destination  # noqa: SLF001
-        self._max = mc.max_buffer
-        self._fd_ok = bus.protocol is can.CanProtocol.CAN_FD
-        import msgpack  # type: ignore[import-untyped]  # python-can's dependency of this backend
-
-        self._unpackb: Callable[..., object] = msgpack.unpackb
         self._tx = self._sock
         self._filter_buf: object = None  # the filter program, alive as long as the port
         self.echoes_sent = True
@@ -193,6 +206,27 @@ class UdpMulticastPort(BusPort):
             self.echoes_sent = False
         except (OSError, AttributeError, ValueError) as exc:  # not Linux, or no filter: the bus's socket
             log.debug("udp_multicast: own frames come back (%s)", exc)
+        # the port's own socket is connected to the group: a send then names no address (none
+        # parsed, no route looked up per datagram); the bus's socket, shared with python-can, is not
+        dest, tx = self._dest, self._tx
+        self._out: Callable[[bytes], int] = tx.send if tx is not self._sock else lambda d: tx.sendto(d, dest)
+
+    def _setup_receive(self, sock: socket.socket, max_buffer: int, *, fd_ok: bool) -> None:
+        # the receiving side alone (the tests give it a socket of their own)
+        self._sock = sock
+        self._max = max_buffer
+        self._fd_ok = fd_ok
+        import msgpack  # type: ignore[import-untyped]  # python-can's dependency of this backend
+
+        self._unpackb: Callable[..., object] = msgpack.unpackb
+        # a look without a wait (timeout 0) asks poll first: 'nothing there' is then one system
+        # call without a failed receive and its Python exception (the cycle looks once before
+        # every SYNC, and there is usually nothing)
+        self._fd = sock.fileno()
+        poller = select.poll()
+        poller.register(self._fd, select.POLLIN)
+        self._poll = poller.poll
+        self._rcvtimeo_s = 0.0  # the socket's SO_RCVTIMEO as the port set it (0: not set, the default)
 
     def _own_sender(self, mc) -> tuple[socket.socket, object]:
         import ctypes
@@ -206,6 +240,7 @@ class UdpMulticastPort(BusPort):
             else:
                 tx.setsockopt(socket.IPPROTO_IPV6, socket.IPV6_MULTICAST_HOPS, hops)
             tx.bind(("", 0) if self._sock.family == socket.AF_INET else ("::", 0))
+            tx.connect(self._dest)
             program = _drop_source_port(tx.getsockname()[1])
             buf = ctypes.create_string_buffer(program, len(program))
             fprog = struct.pack("HL", len(program) // 8, ctypes.addressof(buf))  # struct sock_fprog
@@ -217,44 +252,106 @@ class UdpMulticastPort(BusPort):
         return tx, buf
 
     def recv(self, timeout_s: float | None, *, expect_wait: bool = False) -> can.Message | None:
-        sock, size = self._sock, self._max
-        deadline = None
-        if expect_wait and (timeout_s is None or timeout_s > 0.0):
-            # wait before the first look: its receive would only have said 'nothing yet'
-            deadline = None if timeout_s is None else time.monotonic() + timeout_s
-            try:
-                ready, _, _ = select.select((sock,), (), (), timeout_s)
-            except OSError as exc:
-                raise can.CanOperationError(f"Failed to wait for IP/UDP socket: {exc}") from exc
-            if not ready:
+        got = self.recv_frame(timeout_s, expect_wait=expect_wait)
+        if isinstance(got, tuple):
+            return make_message(got[0], got[1], got[2], is_rx=True)
+        return got
+
+    def recv_frame(self, timeout_s: float | None, *, expect_wait: bool = False) -> Received | None:
+        sock, parse = self._sock, self._parse
+        if timeout_s is not None and timeout_s <= 0.0:
+            # a look: poll says whether there is anything (a closed socket has fileno -1: its
+            # receive below raises python-can's error)
+            if sock.fileno() == self._fd and not self._poll(0):
                 return None
+            while True:
+                raw = self._look(sock)
+                if raw is None:
+                    return None
+                got = parse(raw)
+                if got is not None:
+                    return got
+                # an FD frame on a classic bus: dropped, as python-can drops it
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        left = timeout_s
+        look = not expect_wait  # expect_wait: the first look would only say 'nothing yet'
         while True:
-            try:
-                raw = sock.recv(size, socket.MSG_DONTWAIT)
-            except BlockingIOError:
-                if timeout_s is not None and timeout_s <= 0.0:
-                    return None
-                if deadline is None and timeout_s is not None:
-                    deadline = time.monotonic() + timeout_s
-                left = None if deadline is None else deadline - time.monotonic()
-                if left is not None and left <= 0.0:
-                    return None
+            raw = None
+            if left is not None and left >= _BLOCKING_MIN_S and sock.gettimeout() is None:
+                raw = self._recv_blocking(sock, left)  # a frame there is returned at once
+            elif look:
+                raw = self._look(sock)
+            look = True
+            if raw is None:  # nothing yet: wait on select for what is left of the timeout
+                if deadline is not None:
+                    left = deadline - time.monotonic()
+                    if left <= 0.0:
+                        return None
                 try:
                     ready, _, _ = select.select((sock,), (), (), left)
-                except OSError as exc:
+                except (OSError, ValueError) as exc:  # ValueError: a closed socket (fileno -1)
                     raise can.CanOperationError(f"Failed to wait for IP/UDP socket: {exc}") from exc
                 if not ready:
                     return None
                 continue
-            except OSError as exc:
-                raise can.CanOperationError(f"failed to receive from the udp_multicast socket: {exc}") from exc
-            msg = self._decode(raw)
-            if msg is not None:
-                return msg
+            got = parse(raw)
+            if got is not None:
+                return got
             # an FD frame on a classic bus: dropped, as python-can drops it
+            if deadline is not None:
+                left = deadline - time.monotonic()
+
+    def _look(self, sock: socket.socket) -> bytes | None:
+        """The next datagram if one is there, else None at once."""
+        if sock.gettimeout() is not None and sock.fileno() == self._fd and not self._poll(0):
+            return None  # a socket in timeout mode (python-can's send with a timeout): its recv would wait first
+        try:
+            return sock.recv(self._max, socket.MSG_DONTWAIT)
+        except BlockingIOError:
+            return None
+        except OSError as exc:
+            raise can.CanOperationError(f"failed to receive from the udp_multicast socket: {exc}") from exc
+
+    def _recv_blocking(self, sock: socket.socket, left_s: float) -> bytes | None:
+        """One datagram from a receive that blocks until one comes (one system call, where a look,
+        select and a receive are three), at most the socket's receive timeout (SO_RCVTIMEO, kept
+        between 40 % and 80 % of ``left_s``, set when it is not); None when that passed with
+        nothing (the caller waits for the rest of ``left_s`` on select), or where the socket
+        cannot wait so (non-blocking: a python-can send with a timeout made it so; closed).
+
+        The kernel counts that timeout in jiffies on its coarse timer wheel (late by up to an
+        eighth of it and a jiffy), so this is only for waits of 0.1 s or more (_BLOCKING_MIN_S:
+        a jiffy is 10 ms at most): the lockstep cycle's, not realtime's sub-millisecond ones. The
+        option only bounds blocking receives, which python-can never makes on this socket (it
+        selects first). A signal whose handler returns (does not raise) restarts the receive with
+        the whole timeout: the wait can then be longer than ``left_s``."""
+        t = self._rcvtimeo_s
+        if not 0.4 * left_s <= t <= 0.8 * left_s:
+            usec = int(0.6 * left_s * 1e6)
+            if sock.fileno() != self._fd:
+                return None
+            try:
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO,
+                                struct.pack("@ll", usec // 1_000_000, usec % 1_000_000))
+            except OSError:
+                return None
+            self._rcvtimeo_s = usec * 1e-6
+        try:
+            return sock.recv(self._max)
+        except BlockingIOError:
+            return None
+        except OSError as exc:
+            raise can.CanOperationError(f"failed to receive from the udp_multicast socket: {exc}") from exc
 
     def _decode(self, raw: bytes) -> can.Message | None:
-        now = time.time()
+        """The message of one datagram as python-can's receive gives it (None: an FD frame on a
+        classic bus, dropped); raises ``CanOperationError`` for what python-can cannot unpack."""
+        got = self._parse(raw)
+        if isinstance(got, tuple):
+            return make_message(got[0], got[1], got[2], is_rx=True)
+        return got
+
+    def _parse(self, raw: bytes) -> Received | None:
         # the usual datagram (ours, or python-can's of a classic 11-bit data frame): read in place,
         # every byte outside the identifier, the length and the data compared with the template
         n = len(raw)
@@ -271,8 +368,9 @@ class UdpMulticastPort(BusPort):
             dlc = raw[i + _DLC_AT] if i else 99
             if (dlc <= 8 and cob <= 0x7FF and n == i + _DATA_AT + dlc + len(_TAIL) and raw.startswith(_HEAD)
                     and raw.startswith(_MID, _MID_AT) and raw.startswith(_FLAGS_LEN[dlc], i) and raw.endswith(_TAIL)):
-                return make_message(cob, bytearray(raw[i + _DATA_AT:n - len(_TAIL)]), now, is_rx=True)
+                return cob, raw[i + _DATA_AT:n - len(_TAIL)], time.time()
         # anything else (extended, remote, error, FD frames, a channel): python-can's own decoding
+        now = time.time()
         try:
             fields = self._unpackb(raw, raw=False)
             if not isinstance(fields, dict):
@@ -302,7 +400,7 @@ class UdpMulticastPort(BusPort):
 
     def _sendto(self, datagram: bytes) -> None:
         try:
-            sent = self._tx.sendto(datagram, self._dest)
+            sent = self._out(datagram)
         except OSError as exc:
             raise can.CanOperationError(f"failed to send via socket: {exc}") from exc
         if sent < len(datagram):

@@ -190,32 +190,57 @@ class Network:
         if self._bus_error is not None:
             self.raise_if_bus_error()
         try:
-            msg = self.port.recv(timeout_s, expect_wait=expect_wait)
+            got = self.port.recv_frame(timeout_s, expect_wait=expect_wait)
         except Exception as exc:  # noqa: BLE001 - whatever the backend raises, it is the bus failing
             self.counters.bus_errors += 1
             raise self._bus_error_of(exc) from exc
-        if msg is None:
+        if got is None:
             return False
-        route = self._fast.get(msg.arbitration_id)
-        if route is not None and not (msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame) \
-                and len(msg.data) <= 8:
-            # the cyclic TPDOs: recorded and counted as in _on_message, handed over without a Frame.
-            # Never one of our own frames (a fast route is a COB-ID this master does not send), so
-            # the loopback filter of _on_message has nothing to drop here.
-            msg.is_rx = True
-            with self._lock:
-                if self.recorder is not None:
-                    self.recorder.write(msg)
-                self.counters.received += 1
-                try:
-                    route(msg.arbitration_id, msg.data)
-                except Exception as exc:  # noqa: BLE001 - as for the subscribers
-                    self.counters.callback_errors += 1
-                    self.last_callback_error = exc
-                    log.exception("fast route of 0x%03X failed", msg.arbitration_id)
-            return True
+        msg: can.Message
+        if isinstance(got, tuple):  # the port's usual frame, an 11-bit data frame with no Message made
+            cob, data, stamp = got
+            route = self._fast.get(cob)
+            if route is not None:  # as _route, written out: the cycle's TPDOs, four or more a cycle
+                with self._lock:
+                    if self.recorder is not None:
+                        self.recorder.write(make_message(cob, data, stamp, is_rx=True))
+                    self.counters.received += 1
+                    try:
+                        route(cob, data)
+                    except Exception as exc:  # noqa: BLE001 - as for the subscribers
+                        self.counters.callback_errors += 1
+                        self.last_callback_error = exc
+                        log.exception("fast route of 0x%03X failed", cob)
+                return True
+            msg = make_message(cob, data, stamp, is_rx=True)
+        else:
+            msg = got
+            route = self._fast.get(msg.arbitration_id)
+            if route is not None and not (msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame) \
+                    and len(msg.data) <= 8:
+                self._route(route, msg.arbitration_id, msg.data, msg.timestamp, msg)
+                return True
         self._on_message(msg)
         return True
+
+    def _route(self, route: FastRoute, cob: int, data: bytes | bytearray, stamp: float, msg: can.Message | None) -> None:
+        # the cyclic TPDOs: recorded and counted as in _on_message, handed over without a Frame (and
+        # without a can.Message unless recorded). Never one of our own frames (a fast route is a
+        # COB-ID this master does not send), so the loopback filter of _on_message has nothing to
+        # drop here.
+        with self._lock:
+            if self.recorder is not None:
+                if msg is None:
+                    msg = make_message(cob, data, stamp, is_rx=True)
+                msg.is_rx = True
+                self.recorder.write(msg)
+            self.counters.received += 1
+            try:
+                route(cob, data)
+            except Exception as exc:  # noqa: BLE001 - as for the subscribers
+                self.counters.callback_errors += 1
+                self.last_callback_error = exc
+                log.exception("fast route of 0x%03X failed", cob)
 
     def close(self) -> None:
         """Stop the periodic tasks and the notifier, flush and close the recorder; idempotent."""
@@ -359,20 +384,20 @@ class Network:
         """
         if self._closed:
             raise MasterStateError(f"network closed, cannot send {frame}")
-        msg = make_message(frame.cob_id, frame.data, time.time(), is_rx=False)
+        cob, data, stamp = frame.cob_id, frame.data, time.time()
         with self._lock:
             if before_send is not None:
                 before_send()
             if self.own_echo is not None and self.port.echoes_sent:
-                self.own_echo.sent(frame.cob_id, frame.data)
+                self.own_echo.sent(cob, data)
             try:
-                self.port.send(msg)
+                self.port.send_frame(cob, data, stamp)  # a Frame is valid: no can.Message needed to send it
             except (can.CanError, OSError) as exc:
                 raise BusError(f"bus error on {self.bus.channel_info}: cannot send {frame}: "
                                f"{type(exc).__name__}: {exc}") from exc
             self.counters.sent += 1
             if self.recorder is not None:
-                self.recorder.write(msg)
+                self.recorder.write(make_message(cob, data, stamp, is_rx=False))
                 if self.flush_each_frame:
                     self.recorder.flush()
 
