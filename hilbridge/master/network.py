@@ -475,6 +475,8 @@ class Network:
 
     def flush(self) -> None:
         """Flush the recorder (the cycle calls this once per cycle)."""
+        if self.recorder is None:  # (set once, before the network starts: no lock needed to read it)
+            return
         with self._lock:
             if self.recorder is not None:
                 self.recorder.flush()
