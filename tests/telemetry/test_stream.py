@@ -4,6 +4,7 @@ that reads them, and what happens when either side stops early."""
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import signal
 import subprocess
@@ -252,3 +253,24 @@ def test_the_merge_leaves_out_a_law_stopped_before_its_first_row(tmp_path, capfd
     assert "wrote" in capfd.readouterr().err
     rec = readback.read(tmp_path / "telemetry.rrd")
     assert rec.laws() == ["adaptive"] and not (tmp_path / ".telemetry.rrd.parts").exists()
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity") or (os.cpu_count() or 1) < 2, reason="needs Linux, 2 CPUs")
+def test_the_sender_lowers_itself_off_the_control_cpu():
+    """A control process pinned to one CPU (``--cpu``): the sender it starts runs on the others, at
+    SCHED_OTHER, niced (it inherited the pinning, and would inherit SCHED_FIFO)."""
+    from hilbridge.telemetry.sender import NICE
+
+    before = os.sched_getaffinity(0)
+    control = min(before)
+    os.sched_setaffinity(0, {control})
+    try:
+        child = subprocess.run([sys.executable, "-c", "import json, os; from hilbridge.telemetry.sender import "
+                                "lower_priority; lower_priority(); print(json.dumps([sorted(os.sched_getaffinity(0)), "
+                                "os.sched_getscheduler(0), os.getpriority(os.PRIO_PROCESS, 0)]))"],
+                               capture_output=True, text=True, timeout=60)
+    finally:
+        os.sched_setaffinity(0, before)
+    cpus, policy, nice = json.loads(child.stdout)
+    assert cpus and control not in cpus, child.stdout + child.stderr
+    assert policy == os.SCHED_OTHER and nice >= NICE
