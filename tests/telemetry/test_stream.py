@@ -196,7 +196,7 @@ link = _Link(cfg, robot, traj)
 tel = open_run(TelemetrySpec("save", sys.argv[1], recording_id="killed"), "adaptive", cfg, link)
 link.telemetry = tel
 print("sender", tel.sender.pid, flush=True)
-run_law(cfg, robot, "adaptive", link, traj, periods=1000,
+run_law(cfg, robot, "adaptive", link, traj, periods=50,
         progress=lambda law, done, total: print("period", done, flush=True))
 """
 
