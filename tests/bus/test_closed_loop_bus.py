@@ -14,6 +14,9 @@ from hilbridge.experiment.paper import direct_link_factory, run_experiment
 from hilbridge.master import make_layout, replay
 
 LAWS = ("nonadaptive", "adaptive")
+# the drives' heartbeat consumers run on wall-clock time beside the lockstep run (HEARTBEAT_LOST
+# seen once under load)
+pytestmark = pytest.mark.timing
 
 
 @pytest.fixture(scope="module")

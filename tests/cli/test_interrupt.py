@@ -106,6 +106,7 @@ def _kept(out: Path) -> tuple[dict, dict]:
     return summary, lengths
 
 
+@pytest.mark.timing  # the Ctrl-C must land while the second law runs
 def test_ctrl_c_in_the_demo_keeps_finished_and_interrupted_laws(tmp_path, quick):
     """Two laws finish in the two workers, the third is interrupted by a terminal's Ctrl-C (the
     whole group), twice: the finished ones are complete, the third up to the interrupt. Coupled

@@ -18,6 +18,8 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
+# a User-Mode Linux of its own and a Ctrl-C timed against its output; not beside the vcan tier's
+pytestmark = pytest.mark.timing
 
 
 @pytest.fixture(scope="module")

@@ -17,6 +17,8 @@ from hilbridge.conformance.runner import run, summary, to_json
 
 DOC = Path(__file__).resolve().parents[2] / "docs" / "conformance.md"
 SLACK_S = 0.04
+# the suite times the drive's heartbeats and SDO answers on its own timer thread
+pytestmark = pytest.mark.timing
 
 
 @pytest.fixture(scope="module")

@@ -17,6 +17,9 @@ from hilbridge.conformance.runner import run
 from hilbridge.protocol import profile
 from tests.conformance.conftest import NODE, RestPlant
 
+# the suite times the drive's heartbeats and SDO answers on its own timer thread
+pytestmark = pytest.mark.timing
+
 
 @pytest.fixture(scope="module")
 def report():

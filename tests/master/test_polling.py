@@ -131,6 +131,7 @@ def test_shutdown_after_polling_leaves_drives_safe(virtual_channel, buses):
         assert np.all(host.applied_torque_nm == 0.0)
 
 
+@pytest.mark.timing  # the drives' heartbeat consumer while SDO transfers hold the poll loop
 def test_sdo_while_polling(virtual_channel, buses):
     """An SDO transfer in the cyclic phase receives by polling (no thread to hand the answer over)."""
     from hilbridge.protocol.constants import OD_CONTROLWORD  # noqa: PLC0415

@@ -287,6 +287,7 @@ def test_ctrl_c_leaves_drives_safe_and_says_why(rig):
     assert m.network.closed
 
 
+@pytest.mark.timing  # 20 ms SDO timeouts against the live node
 def test_shutdown_survives_a_dead_node(rig, tmp_path):
     host, _, _, bus = rig
     log = tmp_path / "dead.log"

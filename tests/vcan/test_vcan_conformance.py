@@ -18,6 +18,7 @@ ROOT = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent
 
 
+@pytest.mark.timing  # inhibit times, event timers and heartbeats measured over the bus
 def test_conformance_suite_against_firmware_sim(vcan0: str, tmp_path: Path) -> None:
     ready, log = tmp_path / "sim.ready", tmp_path / "sim.stderr"
     sim = subprocess.Popen([str(BIN / "firmware-sim"), "--interface", "socketcan", "--channel", vcan0,

@@ -18,6 +18,7 @@ pytestmark = pytest.mark.vcan
 MARGIN_S = 1.0
 
 
+@pytest.mark.timing  # the drives safe within the heartbeat time plus MARGIN_S
 @pytest.mark.parametrize("phase", ["shutdown"])
 def test_master_killed_the_drives_go_safe(vcan0: str, tmp_path: Path, phase: str) -> None:
     r = kill_run(Where("socketcan", vcan0), "master", phase, tmp_path)
