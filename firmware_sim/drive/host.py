@@ -327,6 +327,35 @@ class DriveHost:
             except Exception as err:  # noqa: BLE001 - the receive thread must survive any bug
                 self._error(f"frame {frame} raised {err!r}")
 
+    def _on_frame(self, cob: int, data: bytes | bytearray) -> None:
+        # An 11-bit classic data frame as the port reads it without a can.Message (udp_multicast:
+        # hilbridge.busport.BusPort.recv_frame), handled as _on_message handles its message
+        with self._lock:
+            echo = self.own_echo
+            if echo is not None and echo.take(cob, data):
+                return
+            self.counters.frames_in += 1
+            if cob == COB_SYNC:
+                if len(data) > 1:
+                    self.counters.malformed += 1
+                    self.log.info("ignored SYNC with %d bytes", len(data))
+                    return
+                try:
+                    self._sync(self.time_fn(), data[0] if data else None)
+                except Exception as err:  # noqa: BLE001 - the receive thread must survive any bug
+                    self._error(f"SYNC raised {err!r}")
+                return
+            try:
+                frame = Frame(cob, bytes(data))  # the port gives 11-bit frames of 0..8 bytes only
+            except ProtocolError as err:
+                self.counters.malformed += 1
+                self.log.info("ignored frame: %s", err)
+                return
+            try:
+                self._route(frame, self.time_fn())
+            except Exception as err:  # noqa: BLE001 - the receive thread must survive any bug
+                self._error(f"frame {frame} raised {err!r}")
+
     def _on_inline(self, msg: can.Message) -> None:
         # A frame delivered on the sender's thread (lockstep, one process). A master that runs its
         # cycles back to back never blocks, so this host's own threads would get the interpreter
@@ -428,18 +457,23 @@ class DriveHost:
 
     # ------------------------------------------------------------------ threads
     def _rx_loop(self) -> None:
-        recv, handle, stopped = self.port.recv, self._on_message, self._stop.is_set
+        recv, handle, handle_frame = self.port.recv_frame, self._on_message, self._on_frame
+        stopped = self._stop.is_set
         while not stopped():
             try:
                 # wait before looking: the next frame is rarely there yet when one has just been
                 # handled (the RPDOs come long after the TPDOs, the SYNC long after the RPDOs)
-                msg = recv(_RX_TIMEOUT_S, expect_wait=True)
+                got = recv(_RX_TIMEOUT_S, expect_wait=True)
             except Exception as err:  # noqa: BLE001 - the drives outlive a bus error
                 self._error(f"receive error: {err!r}")
                 self._stop.wait(_RX_TIMEOUT_S)  # a bus that stays broken must not spin a core
                 continue
-            if msg is not None:
-                handle(msg)
+            if got is None:
+                continue
+            if isinstance(got, tuple):  # the usual frame, no can.Message made (the port's fast path)
+                handle_frame(got[0], got[1])
+            else:
+                handle(got)
 
     def _tick_loop(self) -> None:
         assert self.tick_s is not None
