@@ -276,11 +276,32 @@ def _judge_log(log: Path, res: KillResult, t_kill_wall: float) -> None:
             res.problems.append(f"{log.name}: the replay fails: {exc}")
 
 
+#: the .rrd is read once its size has not changed for this long (s), at most RRD_SETTLE_TIMEOUT_S
+#: after the run: the telemetry's sender process outlives a killed master, sends every row the
+#: loop wrote and only then ends (it polls the rows every 0.1 s)
+RRD_QUIET_S = 1.0
+RRD_SETTLE_TIMEOUT_S = 20.0
+
+
+def _wait_settled(path: Path) -> None:
+    deadline = time.monotonic() + RRD_SETTLE_TIMEOUT_S
+    size, since = -1, time.monotonic()
+    while time.monotonic() < deadline:
+        now_size = path.stat().st_size if path.exists() else -1
+        if now_size != size:
+            size, since = now_size, time.monotonic()
+        elif time.monotonic() - since >= RRD_QUIET_S:
+            return
+        time.sleep(0.1)
+
+
 def _judge_rrd(rrd: Path, res: KillResult) -> None:
     from hilbridge.telemetry import readback
 
+    part = rrd.parent / f".{rrd.name}.parts" / "adaptive.rrd"
+    _wait_settled(rrd if rrd.exists() or not part.exists() else part)
     if not rrd.exists():  # a master killed before it merged its parts: the part of the law
-        rrd = rrd.parent / f".{rrd.name}.parts" / "adaptive.rrd"
+        rrd = part
         if not rrd.exists():
             res.rrd_readable = None
             return

@@ -97,6 +97,10 @@ class Sender:
         else:
             self.rec.connect_grpc(self.spec.target)
         self.robot3d = robot3d_for(self.law, cfg)
+        if self.robot3d is not None:
+            # at once, not at the attach: a run that never gets to its cycles (a master killed in
+            # bring-up) still leaves a recording that opens, with the robot in it
+            self.robot3d.log_static(self.rec)
         self.reader: SharedReader | None = None
         self.cpu_at_attach_s: float | None = None  # the process's CPU time (s) when the run's rows came
         self.params: tuple[str, ...] = ()
@@ -118,8 +122,6 @@ class Sender:
         self.params = tuple(params)
         self.p_true = np.asarray(p_true, dtype=float)
         col.log_series_names(self.rec, self.law, self.joint_names, self.params if self.adaptive else (), bus=self.bus)
-        if self.robot3d is not None:
-            self.robot3d.log_static(self.rec)
 
     def handle(self, msg: Any) -> bool:
         """One message; False: the run is over (finish, or the end of the stream)."""
