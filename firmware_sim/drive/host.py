@@ -60,8 +60,10 @@ from .sample import JointSample, joint_samples
 #: COB-ID function codes whose node id is the low 7 bits (EMCY, SDO server -> client, heartbeat)
 _NODE_TX_FUNCTIONS = (0x080, 0x580, 0x700)
 _TPDO_COMM = (0x1800, 0x1801, 0x1802, 0x1803)
-#: receive timeout (s): bounds how long ``stop`` waits for the receive thread
-_RX_TIMEOUT_S = 0.05
+#: receive timeout (s): bounds how long ``stop`` waits for the receive thread. 0.1 s: on
+#: udp_multicast a wait that long is one blocking receive (hilbridge.busport), where a shorter one
+#: is a select and a receive, two system calls for every frame the drives get
+_RX_TIMEOUT_S = 0.1
 
 
 class PlantPort(Protocol):
