@@ -87,9 +87,8 @@ class RunResult:
     wall_time_s: float = 0.0
     link_stats: dict = field(default_factory=dict)
     rows: int = 0
-    """Cycles recorded so far (rows ``[0, rows)`` are complete; the telemetry thread reads up to it)."""
-    step_rows: StepRows | None = None
-    """The controller's own signals per cycle, recorded only while a telemetry is attached."""
+    """Cycles recorded so far (rows ``[0, rows)`` are complete; a telemetry's monitor and sender
+    read up to it, :mod:`hilbridge.telemetry.shared`)."""
 
     @property
     def cycles(self) -> int:
@@ -111,45 +110,6 @@ class RunResult:
         """p_hat at the end of each trajectory period."""
         c = self.cycles_per_period()
         return [self.p_hat[end - 1].tolist() for end in range(c, self.cycles + 1, c)]
-
-
-@dataclass
-class StepRows:
-    """Per cycle, what the control step reports besides the run's arrays (``StepInfo``): the
-    position error (rad), the estimated link velocity (rad/s), tau_d (N m), the clamp flags per
-    joint and whether adaptation was active (outside the dead zone). NaN / False where stale.
-
-    The loop only keeps each cycle's ``StepInfo`` (``infos[k]``, one list store: its arrays are new
-    every cycle, nothing is copied); :meth:`fill`, called from the reader's thread, copies them
-    into the arrays and lets them go.
-    """
-
-    q_error: np.ndarray
-    v_est: np.ndarray
-    tau_d: np.ndarray
-    torque_clamped: np.ndarray
-    desired_clamped: np.ndarray
-    adapting: np.ndarray  # (N,)
-    infos: list = field(default_factory=list)
-
-    @classmethod
-    def allocate(cls, n_cycles: int, n_joints: int) -> "StepRows":
-        shape = (n_cycles, n_joints)
-        return cls(np.full(shape, np.nan), np.full(shape, np.nan), np.full(shape, np.nan),
-                   np.zeros(shape, dtype=bool), np.zeros(shape, dtype=bool), np.zeros(n_cycles, dtype=bool),
-                   [None] * n_cycles)
-
-    def fill(self, start: int, stop: int) -> None:
-        """Copy the kept infos of cycles [start, stop) into the arrays (cycles the loop has finished)."""
-        infos = self.infos
-        rows = [k for k in range(start, stop) if infos[k] is not None]  # stale cycles have none
-        if not rows:
-            return
-        kept = [infos[k] for k in rows]
-        for name in ("q_error", "v_est", "tau_d", "torque_clamped", "desired_clamped", "adapting"):
-            getattr(self, name)[rows] = [getattr(info, name) for info in kept]
-        for k in rows:
-            infos[k] = None
 
 
 ProgressFn = Callable[[str, int, int], None]
