@@ -396,32 +396,28 @@ class DriveHost:
             # brakes off. The steps fall between the SYNCs: the one covering this period is
             # computed STEP_PHASE of a period after this SYNC, so that every later SYNC samples
             # the state of its own instant (a step due at the SYNC itself would race the sample,
-            # which would then be a period old or not by chance) and the receive thread never
-            # waits for a step in progress at a SYNC, the plant's lock and the interpreter's
+            # which would then be a period old or not by chance) and the receive thread does not
+            # wait for a step in progress at a SYNC (the plant's lock and the interpreter's)
+            # unless the SYNC is late
             with self._step_lock:  # the plant thread resets a held schedule: not in between
                 self._plant_t0_s, self._plant_k = now - (1.0 - self.STEP_PHASE) * self.period_s, 1
                 self._sync_grid_s = now
                 self._plant_held = False
-        elif self._sync_grid_s is not None and self._plant_t0_s is not None:
-            self._follow_earliest_sync(now)
-            # the steps due before this SYNC that the plant thread has not done yet (it was held
-            # up, e.g. the whole process stalled): done here first, or this SYNC would sample the
-            # state of an earlier tick than its own (looked at without the lock: it is rare)
-            if now >= self._plant_t0_s + self._plant_k * self.period_s:
-                self._run_due_steps(now)
         samples: list[JointSample | None] = [None] * len(self.node_ids)
-        with self._plant_lock:
-            pre, self._presample = self._presample, None
-        if pre is not None:  # realtime: sampled right after the last step (see _advance_plant)
-            samples[:] = pre
+        if self._sync_grid_s is not None and self._plant_t0_s is not None:
+            # realtime: the sample under the schedule's lock. A step the plant thread is doing
+            # (its count already moved on, its sample not yet taken) is waited for, and the steps
+            # due before this SYNC that it has not done (it was held up, e.g. the whole process
+            # stalled) are done here first: either way this SYNC would otherwise sample the state
+            # of the tick before its own
+            with self._step_lock:
+                self._follow_earliest_sync(now)
+                if now >= self._plant_t0_s + self._plant_k * self.period_s:
+                    for _ in range(self._plant_steps_due(now)):
+                        self._advance_plant()
+                self._take_sample(samples)
         else:
-            try:
-                with self._plant_lock:
-                    m = self.plant.sense()
-                samples[:] = joint_samples(m, len(self.node_ids))
-            except Exception as err:  # noqa: BLE001 - a broken plant is a drive hardware fault, not a crash
-                self.counters.plant_errors += 1
-                self._error(f"plant.sense() failed: {err!r}")
+            self._take_sample(samples)
         for j, n in enumerate(self.node_ids):
             node = self.nodes[n]
             try:
@@ -442,6 +438,20 @@ class DriveHost:
         else:
             self._tau = tau
 
+    def _take_sample(self, samples: list[JointSample | None]) -> None:
+        with self._plant_lock:
+            pre, self._presample = self._presample, None
+        if pre is not None:  # realtime: sampled right after the last step (see _advance_plant)
+            samples[:] = pre
+            return
+        try:
+            with self._plant_lock:
+                m = self.plant.sense()
+            samples[:] = joint_samples(m, len(self.node_ids))
+        except Exception as err:  # noqa: BLE001 - a broken plant is a drive hardware fault, not a crash
+            self.counters.plant_errors += 1
+            self._error(f"plant.sense() failed: {err!r}")
+
     def _follow_earliest_sync(self, now: float) -> None:
         """Realtime: move the plant's step grid earlier when a SYNC comes earlier in its period
         than any before (the first SYNC after a hold is often the latest of all: the master's
@@ -451,11 +461,9 @@ class DriveHost:
         T = self.period_s
         x = (now - self._sync_grid_s) / T
         phase_s = (x - math.floor(x + 0.3)) * T  # in [-0.3 T, 0.7 T)
-        if phase_s < 0.0:
-            with self._step_lock:  # the plant thread reads the schedule under it
-                self._sync_grid_s += phase_s
-                if self._plant_t0_s is not None:
-                    self._plant_t0_s += phase_s
+        if phase_s < 0.0:  # (under the schedule's lock, taken by the caller)
+            self._sync_grid_s += phase_s
+            self._plant_t0_s += phase_s
 
     # ------------------------------------------------------------------ threads
     def _rx_loop(self) -> None:
