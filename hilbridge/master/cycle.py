@@ -189,6 +189,7 @@ class CyclicExchange:
         self._tick = 0
         self._due = math.nan  # the tick of the SYNC being prepared (realtime)
         self._woke = math.nan  # when the wait for that tick ended (realtime)
+        self._t_sync = math.nan  # when the backend took the last SYNC (clock)
         self._skipped = 0  # ticks skipped before the SYNC being prepared
         self._t_prev_sync: float | None = None
         self._cpu_row = -1  # the timing row whose RPDO send is still to be added to its CPU time
@@ -256,6 +257,9 @@ class CyclicExchange:
             self._n_in += 1
             if self._n_in == self._n_expected and not self.network.paused:
                 self._all_in.set()
+
+    def _stamp_sync(self) -> None:
+        self._t_sync = self._clock()
 
     def _open_window(self) -> None:
         # runs under the network lock right before the SYNC leaves: no TPDO can slip in between
@@ -364,9 +368,11 @@ class CyclicExchange:
                 self._wait_for_tick()
             cpu0 = time.thread_time() if cpu_now else 0.0
         wait = self.deadline_s if deadline_s is None else deadline_s
-        network.send(self._sync_frame, before_send=self._open_window)
+        # the SYNC's time is taken as soon as the backend has it (_stamp_sync), before the
+        # network records it: the recording is bookkeeping, not the SYNC's path to the drives
+        network.send(self._sync_frame, before_send=self._open_window, after_send=self._stamp_sync)
         clock = self._clock
-        t_sync = clock()
+        t_sync = self._t_sync
         self._cycle += 1
         if realtime:
             network.flush()  # the log up to this SYNC (see send_commands), while the drives answer

@@ -373,11 +373,14 @@ class Network:
                     log.exception("subscriber of 0x%03X failed", frame.cob_id)
 
     # --- sending ----------------------------------------------------------------------------
-    def send(self, frame: Frame, *, before_send: Callable[[], None] | None = None) -> None:
+    def send(self, frame: Frame, *, before_send: Callable[[], None] | None = None,
+             after_send: Callable[[], None] | None = None) -> None:
         """Put one frame on the bus and record it (``T``).
 
         ``before_send`` runs under the routing lock right before the frame goes out: the cycle
         uses it to open the collection window of a SYNC so that no reply can slip in between.
+        ``after_send`` runs right after the backend took the frame, before the bookkeeping and
+        the recording: the cycle takes the SYNC's time there.
 
         Raises:
             BusError: the bus refused the frame (python-can's ``CanError`` is the cause).
@@ -395,6 +398,8 @@ class Network:
             except (can.CanError, OSError) as exc:
                 raise BusError(f"bus error on {self.bus.channel_info}: cannot send {frame}: "
                                f"{type(exc).__name__}: {exc}") from exc
+            if after_send is not None:
+                after_send()
             self.counters.sent += 1
             if self.recorder is not None:
                 self.recorder.write(make_message(cob, data, stamp, is_rx=False))
