@@ -123,6 +123,11 @@ class DriveHost:
     #: plus 0.1 period of delivery jitter still samples the state of its own tick, and the step
     #: (tens of µs) is done long before the next SYNC.
     STEP_PHASE = 0.6
+    #: realtime: the grid follows the earliest of the first this many SYNCs after the brakes, then
+    #: stays: a SYNC handled late (this process stalled) looks like an early one of the next tick,
+    #: and a grid that kept following such SYNCs would creep earlier until the steps fell before
+    #: the SYNCs (every sample a tick ahead, the master none the wiser)
+    GRID_FOLLOW_SYNCS = 20
 
     def __init__(self, bus: can.BusABC, plant: PlantPort, node_ids: Sequence[int], period_s: float, *,
                  clock: Literal["lockstep", "realtime"] = "lockstep", od_path: str | Path | None = None,
@@ -167,6 +172,7 @@ class DriveHost:
         self._plant_t0_s: float | None = None
         self._plant_k = 0
         self._sync_grid_s: float | None = None  # realtime: the earliest SYNC arrival phase seen (a time of one)
+        self._grid_follows = 0  # realtime: SYNCs left that may still move the grid earlier
         # realtime: the plant is held at rest (a braked arm) from start, and from hold_plant(),
         # until the next SYNC; otherwise it falls under gravity with zero torque during bring-up
         self.hold_until_sync = hold_until_sync
@@ -402,6 +408,7 @@ class DriveHost:
             with self._step_lock:  # the plant thread resets a held schedule: not in between
                 self._plant_t0_s, self._plant_k = now - (1.0 - self.STEP_PHASE) * self.period_s, 1
                 self._sync_grid_s = now
+                self._grid_follows = self.GRID_FOLLOW_SYNCS
                 self._plant_held = False
         samples: list[JointSample | None] = [None] * len(self.node_ids)
         if self._sync_grid_s is not None and self._plant_t0_s is not None:
@@ -453,14 +460,17 @@ class DriveHost:
             self._error(f"plant.sense() failed: {err!r}")
 
     def _follow_earliest_sync(self, now: float) -> None:
-        """Realtime: move the plant's step grid earlier when a SYNC comes earlier in its period
-        than any before (the first SYNC after a hold is often the latest of all: the master's
-        first cycle). Arrivals up to 0.3 period before the grid count as early; anything else is
-        a late SYNC, which must not move the grid."""
+        """Realtime: move the plant's step grid earlier when one of the first GRID_FOLLOW_SYNCS
+        SYNCs after a hold comes earlier in its period than any before (the first is often the
+        latest of all: the master's first cycle). Arrivals up to 0.2 period before the grid count
+        as early; anything else is a late SYNC, which must not move the grid."""
         assert self._sync_grid_s is not None and self._plant_t0_s is not None
+        if self._grid_follows <= 0:
+            return
+        self._grid_follows -= 1
         T = self.period_s
         x = (now - self._sync_grid_s) / T
-        phase_s = (x - math.floor(x + 0.3)) * T  # in [-0.3 T, 0.7 T)
+        phase_s = (x - math.floor(x + 0.2)) * T  # in [-0.2 T, 0.8 T)
         if phase_s < 0.0:  # (under the schedule's lock, taken by the caller)
             self._sync_grid_s += phase_s
             self._plant_t0_s += phase_s
@@ -535,7 +545,7 @@ class DriveHost:
     def _plant_steps_due(self, now: float, *, catch_up: bool = False) -> int:
         """Realtime: how many plant steps are due at ``now`` (steps at t0 + k * period_s, the
         first at start). The plant thread, far behind (over 10 periods): one step, counted as an
-        overrun, and the schedule restarts from now rather than catching up; ``tick()`` on a
+        overrun, and the schedule goes on from now on its own grid rather than catching up; ``tick()`` on a
         caller's clock (``catch_up``) makes every step due, since the caller chose the time."""
         assert self._plant_t0_s is not None
         if self._plant_held:  # braked: no step, and the schedule starts again at the SYNC
@@ -543,8 +553,10 @@ class DriveHost:
             return 0
         due = int((now - self._plant_t0_s) // self.period_s) + 1 - self._plant_k
         if due > 10 and not catch_up:
+            # one step for the whole gap, and the schedule goes on from now on its own grid (the
+            # SYNCs' phase: restarting it at now would put the steps anywhere between the SYNCs)
             self.counters.overruns += 1
-            self._plant_t0_s, self._plant_k = now, 1
+            self._plant_k += due
             return 1
         due = max(due, 0)
         self._plant_k += due

@@ -267,41 +267,53 @@ def test_realtime_plant_held_until_the_first_sync(make_bus, clock):
 
 
 def test_realtime_plant_grid_follows_the_earliest_sync(make_bus, clock):
-    """The step grid is set by the first SYNC after the brakes and moves earlier when a SYNC comes
-    earlier in its period (the first is often the latest: the master's first cycle); a late SYNC
-    (past the middle of its period) does not move it, and samples the state of the next tick."""
+    """The step grid is set by the first SYNC after the brakes and moves earlier when one of the
+    next SYNCs comes earlier in its period (the first is often the latest: the master's first
+    cycle); a late SYNC (past the middle of its period) does not move it, and after the first
+    GRID_FOLLOW_SYNCS nothing does (a SYNC handled late looks like an early one of the next tick)."""
     drive_bus, master_bus = make_bus(), make_bus()
     plant = FakePlant(3)
     T = 0.002
     with DriveHost(drive_bus, plant, NODES, T, clock="realtime", tick_s=None, time_fn=clock) as host:
         peer = Peer(master_bus)
         host.tick()
-        peer.send(codec.encode_sync())  # the first SYNC, 0.2 T later than the ones after it
+        peer.send(codec.encode_sync())  # the first SYNC, 0.15 T later than the ones after it
         peer.settle()
         t1 = clock.now_s
         clock.set(t1 + 0.65 * T)
         host.tick()
         assert len(plant.advances) == 1  # step 1 at t1 + 0.6 T
-        clock.set(t1 + 0.8 * T)
-        peer.send(codec.encode_sync())  # 0.2 T earlier in its period: the grid moves by that much
+        clock.set(t1 + 0.85 * T)
+        peer.send(codec.encode_sync())  # 0.15 T earlier in its period: the grid moves by that much
         peer.settle()
-        clock.set(t1 + 1.45 * T)
+        clock.set(t1 + 1.5 * T)
         host.tick()
-        assert len(plant.advances) == 2  # step 2 at t1 + 1.4 T (t1 + 1.6 T without the move)
-        clock.set(t1 + 1.8 * T + 0.5 * T)  # the next SYNC half a period late: past step 3 at 2.4 T?
+        assert len(plant.advances) == 2  # step 2 at t1 + 1.45 T (t1 + 1.6 T without the move)
+        clock.set(t1 + 2.3 * T)  # the next SYNC 0.45 T late
         host.tick()
         assert len(plant.advances) == 2
         peer.send(codec.encode_sync())  # late: must not move the grid back
         peer.settle()
-        clock.set(t1 + 2.45 * T)
+        clock.set(t1 + 2.5 * T)
         host.tick()
-        assert len(plant.advances) == 3  # step 3 at t1 + 2.4 T: the grid stayed
-        clock.set(t1 + 3.35 * T)
+        assert len(plant.advances) == 3  # step 3 at t1 + 2.45 T: the grid stayed
+        clock.set(t1 + 3.4 * T)
         host.tick()
         assert len(plant.advances) == 3
-        clock.set(t1 + 3.45 * T)
+        clock.set(t1 + 3.5 * T)
         host.tick()
         assert len(plant.advances) == 4
+        # past the first GRID_FOLLOW_SYNCS (three of them are gone), an early-looking SYNC
+        # moves nothing: SYNCs at 0.05 T into their period, then one 0.1 T before its tick
+        for k in range(4, 4 + DriveHost.GRID_FOLLOW_SYNCS - 3):
+            clock.set(t1 + (k - 0.1) * T)
+            peer.send(codec.encode_sync())
+            peer.settle()
+        t0_before = host._plant_t0_s
+        clock.set(t1 + (k + 1 - 0.15 - 0.1) * T)  # 0.1 T before the grid's next SYNC instant
+        peer.send(codec.encode_sync())
+        peer.settle()
+        assert host._plant_t0_s == t0_before  # the grid stayed where it was
     drive_bus.shutdown()
     master_bus.shutdown()
 
@@ -341,19 +353,22 @@ def wait_until(cond, what: str) -> None:
 
 def test_realtime_plant_thread_skips_when_far_behind(make_bus, clock):
     """The plant thread on a fake clock: it steps only when the clock moves, and far behind it
-    steps once and counts an overrun instead of catching up."""
+    steps once and counts an overrun instead of catching up; its grid keeps its phase."""
     drive_bus = make_bus()
     plant = FakePlant(3)
     period_s = 0.002
     with DriveHost(drive_bus, plant, NODES, period_s, clock="realtime", time_fn=clock,
                    hold_until_sync=False) as host:
         wait_until(lambda: len(plant.advances) == 1, "the first step at start")
-        clock.advance(1.0)
+        clock.advance(1.0 + 0.25 * period_s)  # 500 periods and a quarter: one step for all
         wait_until(lambda: host.counters.overruns == 1, "the overrun")
         assert len(plant.advances) == 2
-        clock.advance(1.5 * period_s)  # half a period off the step time (float rounding)
+        clock.advance(0.5 * period_s)  # a quarter of a period before the grid's next step
+        host.tick()
+        assert len(plant.advances) == 2
+        clock.advance(0.5 * period_s)  # past it (t0 + 501 periods): the grid kept its phase
         wait_until(lambda: len(plant.advances) == 3, "the next step")
-        clock.advance(period_s / 4)
+        clock.advance(period_s / 8)
         host.tick()  # a tick from the test does not step the plant while the thread does
         assert len(plant.advances) == 3 and host.counters.overruns == 1
     drive_bus.shutdown()
