@@ -315,25 +315,14 @@ class DriveHost:
                 return
             self.counters.frames_in += 1
             if cob == COB_SYNC and not (msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame):
-                if len(msg.data) > 1:
-                    self.counters.malformed += 1
-                    self.log.info("ignored SYNC with %d bytes", len(msg.data))
-                    return
-                try:
-                    self._sync(self.time_fn(), msg.data[0] if msg.data else None)
-                except Exception as err:  # noqa: BLE001 - the receive thread must survive any bug
-                    self._error(f"SYNC raised {err!r}")
+                self._handle_sync(msg.data)
                 return
             try:
                 frame = from_message(msg)
             except ProtocolError as err:
-                self.counters.malformed += 1
-                self.log.info("ignored frame: %s", err)
+                self._ignore(err)
                 return
-            try:
-                self._route(frame, self.time_fn())
-            except Exception as err:  # noqa: BLE001 - the receive thread must survive any bug
-                self._error(f"frame {frame} raised {err!r}")
+            self._handle_frame(frame)
 
     def _on_frame(self, cob: int, data: bytes | bytearray) -> None:
         # An 11-bit classic data frame as the port reads it without a can.Message (udp_multicast:
@@ -344,25 +333,36 @@ class DriveHost:
                 return
             self.counters.frames_in += 1
             if cob == COB_SYNC:
-                if len(data) > 1:
-                    self.counters.malformed += 1
-                    self.log.info("ignored SYNC with %d bytes", len(data))
-                    return
-                try:
-                    self._sync(self.time_fn(), data[0] if data else None)
-                except Exception as err:  # noqa: BLE001 - the receive thread must survive any bug
-                    self._error(f"SYNC raised {err!r}")
+                self._handle_sync(data)
                 return
             try:
                 frame = Frame(cob, bytes(data))  # the port gives 11-bit frames of 0..8 bytes only
             except ProtocolError as err:
-                self.counters.malformed += 1
-                self.log.info("ignored frame: %s", err)
+                self._ignore(err)
                 return
-            try:
-                self._route(frame, self.time_fn())
-            except Exception as err:  # noqa: BLE001 - the receive thread must survive any bug
-                self._error(f"frame {frame} raised {err!r}")
+            self._handle_frame(frame)
+
+    def _handle_sync(self, data: bytes | bytearray) -> None:
+        # under the lock: a SYNC (0 or 1 data byte: its counter)
+        if len(data) > 1:
+            self.counters.malformed += 1
+            self.log.info("ignored SYNC with %d bytes", len(data))
+            return
+        try:
+            self._sync(self.time_fn(), data[0] if data else None)
+        except Exception as err:  # noqa: BLE001 - the receive thread must survive any bug
+            self._error(f"SYNC raised {err!r}")
+
+    def _ignore(self, err: ProtocolError) -> None:
+        self.counters.malformed += 1
+        self.log.info("ignored frame: %s", err)
+
+    def _handle_frame(self, frame: Frame) -> None:
+        # under the lock: any frame but SYNC, to the nodes that listen to it
+        try:
+            self._route(frame, self.time_fn())
+        except Exception as err:  # noqa: BLE001 - the receive thread must survive any bug
+            self._error(f"frame {frame} raised {err!r}")
 
     def _on_inline(self, msg: can.Message) -> None:
         # A frame delivered on the sender's thread (lockstep, one process). A master that runs its

@@ -200,17 +200,8 @@ class Network:
         if isinstance(got, tuple):  # the port's usual frame, an 11-bit data frame with no Message made
             cob, data, stamp = got
             route = self._fast.get(cob)
-            if route is not None:  # as _route, written out: the cycle's TPDOs, four or more a cycle
-                with self._lock:
-                    if self.recorder is not None:
-                        self.recorder.write(make_message(cob, data, stamp, is_rx=True))
-                    self.counters.received += 1
-                    try:
-                        route(cob, data)
-                    except Exception as exc:  # noqa: BLE001 - as for the subscribers
-                        self.counters.callback_errors += 1
-                        self.last_callback_error = exc
-                        log.exception("fast route of 0x%03X failed", cob)
+            if route is not None:  # the cycle's TPDOs, four or more a cycle
+                self._route(route, cob, data, stamp, None)
                 return True
             msg = make_message(cob, data, stamp, is_rx=True)
         else:
