@@ -100,7 +100,6 @@ class BusLink:
         self.stale = False
         self.late = False
         self.skipped = 0
-        self.late_cycles = 0  # complete samples set aside as late
         self.realtime = master.config.mode == ClockMode.REALTIME
 
     def prepare(self, cycles: int) -> None:
@@ -123,8 +122,6 @@ class BusLink:
         self.skipped = s.ticks_skipped
         if self.stale:
             self.master.cycle.raise_if_missing(s)
-        elif s.late:
-            self.late_cycles += 1
         return s.measurements  # stale joints are NaN; the runner skips the sample (never reused)
 
     def command(self, commands: DriveCommands) -> None:
@@ -141,7 +138,7 @@ class BusLink:
         if timing is not None:
             out["timing"] = {**timing.summary(), "late_syncs": int(c.late_syncs),
                              "skipped_ticks": int(c.skipped_ticks), "stale_cycles": int(c.stale_cycles),
-                             "late_cycles": int(self.late_cycles),
+                             "late_cycles": int(c.late_cycles),
                              "missing_tpdos": int(c.missing_tpdos), "late_tpdos": int(c.late_tpdos),
                              "longest_stale_ms": round(c.longest_stale_s * 1e3, 3)}
         return out

@@ -419,9 +419,7 @@ class DriveHost:
             # of the tick before its own
             with self._step_lock:
                 self._follow_earliest_sync(now)
-                if now >= self._plant_t0_s + self._plant_k * self.period_s:
-                    for _ in range(self._plant_steps_due(now)):
-                        self._advance_plant()
+                self._do_due_steps(now)
                 self._take_sample(samples)
         else:
             self._take_sample(samples)
@@ -565,10 +563,13 @@ class DriveHost:
     def _run_due_steps(self, now: float, *, catch_up: bool = False) -> None:
         # one schedule, three callers (the plant thread, tick(), a SYNC): each step is done once
         with self._step_lock:
-            if self._plant_t0_s is None:
-                return
-            for _ in range(self._plant_steps_due(now, catch_up=catch_up)):
-                self._advance_plant()
+            if self._plant_t0_s is not None:
+                self._do_due_steps(now, catch_up=catch_up)
+
+    def _do_due_steps(self, now: float, *, catch_up: bool = False) -> None:
+        # the steps due at now (see _plant_steps_due); the caller holds the schedule's lock
+        for _ in range(self._plant_steps_due(now, catch_up=catch_up)):
+            self._advance_plant()
 
     def _plant_loop(self) -> None:
         while not self._stop.is_set():

@@ -114,6 +114,7 @@ class CycleCounters:
     missing_tpdos: int = 0  # TPDOs not there by the deadline
     late_tpdos: int = 0  # TPDOs that came after the deadline, before the next SYNC (discarded)
     late_syncs: int = 0  # realtime: SYNC sent more than half a period after its tick
+    late_cycles: int = 0  # realtime: complete samples of such a SYNC (the runner sets them aside)
     skipped_ticks: int = 0  # realtime: ticks missed entirely
     saturated_commands: int = 0
     stale_cycles: int = 0  # cycles with at least one joint stale
@@ -396,6 +397,7 @@ class CyclicExchange:
         late = realtime and t_sync - self._due > 0.5 * self.period_s
         if late:
             counters.late_syncs += 1
+            counters.late_cycles += decoded.complete  # set aside by the controller (stale ones count as stale)
         sample = CycleSample(self._cycle, t_sync, decoded.measurements, decoded.fresh, self._layout.node_ids,
                              decoded.complete, skipped, late)
         if decoded.complete:
