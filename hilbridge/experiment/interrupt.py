@@ -24,6 +24,7 @@ from __future__ import annotations
 import _thread
 import contextlib
 import multiprocessing
+import queue
 import signal
 import sys
 import threading
@@ -56,18 +57,62 @@ def describe(exc: BaseException) -> str:
     return "SIGTERM" if isinstance(exc, Terminated) else "Ctrl-C (SIGINT)"
 
 
-def _raise_terminated(signum: int, frame: Any) -> None:
-    raise Terminated()
+# An exception raised by a signal handler lands at whatever bytecode the main thread is at. Inside
+# the locking code of threading and queue (Python-level __enter__, notify, put, get) it can leave a
+# lock held for good: a ``with`` whose __enter__ is Python code is not atomic against it (CPython
+# issue 29988). In one process the emulated drives' queue is touched by the master's thread every
+# cycle (inline delivery), and a SIGTERM landing there once froze the demo in its shutdown, every
+# thread waiting for the queue's mutex. There, the signal is delivered again RETRY_S later instead.
+_LOCKING_FILES = frozenset({threading.__file__, queue.__file__})
+# ... except in a blocking wait, which Python makes interruptible and which undoes itself on the
+# way out (Condition.wait's finally); deferring there would hold Ctrl-C for the whole wait
+_INTERRUPTIBLE = frozenset({"wait", "wait_for", "join", "_wait_for_tstate_lock"})
+RETRY_S = 0.002
+_retry: list[int] = []  # the signal to deliver again when the timer fires
+
+
+def in_locking_code(frame: Any) -> bool:
+    """The main thread, interrupted at ``frame``, is inside threading's or queue's own code outside
+    a blocking wait: an exception raised there may leave a lock held."""
+    code = frame.f_code if frame is not None else None
+    return code is not None and code.co_filename in _LOCKING_FILES and code.co_name not in _INTERRUPTIBLE
+
+
+def _redeliver(_signum: int, frame: Any) -> None:
+    # SIGALRM of the retry timer: the pending signal through whatever handler is in place now
+    # (Python's, a worker's, a deferring one), as if it had come just now
+    if not _retry:
+        return
+    signum = _retry.pop()
+    handler = signal.getsignal(signum)
+    if callable(handler):
+        handler(signum, frame)
+    else:  # SIG_DFL or SIG_IGN by now: what the process would have done with the signal
+        signal.raise_signal(signum)
+
+
+def raise_when_safe(signum: int, frame: Any) -> None:
+    """Raise the interrupt for ``signum`` (:func:`interrupt_for`), unless ``frame`` is in locking
+    code (:func:`in_locking_code`): then the signal is delivered again ``RETRY_S`` later."""
+    if in_locking_code(frame):
+        if not _retry:
+            _retry.append(signum)
+            signal.signal(signal.SIGALRM, _redeliver)  # left in place: a timer may still fire later
+            signal.setitimer(signal.ITIMER_REAL, RETRY_S)
+        return
+    raise interrupt_for(signum)
 
 
 @contextlib.contextmanager
 def sigterm_raises() -> Iterator[None]:
-    """SIGTERM raises :class:`Terminated` in the main thread within the block."""
-    previous = signal.signal(signal.SIGTERM, _raise_terminated)
+    """SIGTERM raises :class:`Terminated` and SIGINT ``KeyboardInterrupt`` in the main thread within
+    the block, neither inside the locking code of threading or queue (see :func:`raise_when_safe`)."""
+    previous = {s: signal.signal(s, raise_when_safe) for s in _SIGNALS}
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for s, handler in previous.items():
+            signal.signal(s, handler)
 
 
 @contextlib.contextmanager
@@ -99,6 +144,9 @@ _armed = False  # in a worker: a law is running and has not been interrupted yet
 def _worker_signal(signum: int, frame: Any) -> None:
     global _armed
     if _armed:
+        if in_locking_code(frame):
+            raise_when_safe(signum, frame)  # delivered again shortly, still armed
+            return
         _armed = False  # one interrupt per law: later signals do not cut its shutdown short
         raise interrupt_for(signum)
 
