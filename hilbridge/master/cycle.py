@@ -24,6 +24,9 @@ exit puts every drive in a safe state) once a joint has missed
   since its last fresh sample (at 1 kHz the time decides: 50 ms = 50 cycles, so a host hiccup
   of a few ms holds the command for a few cycles instead of stopping the run).
 
+A realtime sample whose SYNC left over half a period after its tick (``CycleSample.late``) is
+set aside by the caller too, and the policy counts it as a miss of every joint.
+
 Receiving: with the network's notifier thread running, the TPDOs are collected by the thread and
 the cycle waits on an event (one thread hand-off per cycle). With the thread paused
 (:meth:`Network.pause_thread`, what :class:`~hilbridge.master.master.Master` does for the cyclic
@@ -230,6 +233,7 @@ class CyclicExchange:
         self._misses = [0] * layout.n_joints  # consecutive, per joint (mirrored in counters.consecutive_misses)
         self._fresh_until = [0.0] * layout.n_joints  # SYNC time of the last fresh sample, during a miss run
         self._stale_s = [0.0] * layout.n_joints
+        self._no_fresh = (False,) * layout.n_joints  # a late sample: no joint has a usable one
 
     def close(self) -> None:
         for cob in self._cobs:
@@ -400,12 +404,17 @@ class CyclicExchange:
             counters.late_cycles += decoded.complete  # set aside by the controller (stale ones count as stale)
         sample = CycleSample(self._cycle, t_sync, decoded.measurements, decoded.fresh, self._layout.node_ids,
                              decoded.complete, skipped, late)
-        if decoded.complete:
+        if decoded.complete and not late:
             if self._any_misses:
                 self._reset_misses()
         else:
-            counters.missing_tpdos += self._n_expected - n_in
-            self._count_misses(decoded, t_sync)
+            if not decoded.complete:
+                counters.missing_tpdos += self._n_expected - n_in
+                counters.stale_cycles += 1
+            # a late sample is set aside like a stale one (no joint has a usable sample): the miss
+            # policy counts it, in cycles and in time, so a run of late SYNCs (the master stalling
+            # again and again) cannot hold the last command for longer than a run of missing TPDOs
+            self._count_misses(self._no_fresh if late else decoded.fresh, t_sync)
         self._t_prev_sync = t_sync
         self.last_sample = sample
         if timing is not None:
@@ -440,12 +449,12 @@ class CyclicExchange:
             self._stale_s[j] = 0.0
             self.counters.consecutive_misses[n] = 0
 
-    def _count_misses(self, decoded: DecodedCycle, t_sync: float) -> None:
+    def _count_misses(self, fresh: Sequence[bool], t_sync: float) -> None:
+        # per joint: a fresh sample ends its run of misses, any other cycle lengthens it
         counters = self.counters
-        counters.stale_cycles += 1
         prev = self._t_prev_sync if self._t_prev_sync is not None else t_sync
         for j, n in enumerate(self._layout.node_ids):
-            if decoded.fresh[j]:
+            if fresh[j]:
                 self._misses[j] = 0
                 self._stale_s[j] = 0.0
             else:
@@ -529,7 +538,7 @@ class CyclicExchange:
         Raises:
             BusTimeoutError: naming the nodes, the cycle, the deadline and the time without a sample.
         """
-        if sample.complete:
+        if sample.complete and not sample.late:
             return
         realtime = self.mode == ClockMode.REALTIME
         worst = [n for j, n in enumerate(self._layout.node_ids)
@@ -537,6 +546,7 @@ class CyclicExchange:
                  and (not realtime or self._stale_s[j] >= self.max_stale_s)]
         if worst:
             stale_ms = max(self._stale_s[self._layout.node_ids.index(n)] for n in worst) * 1e3
+            what = "TPDOs missing" if not sample.complete else "samples set aside (SYNCs late or TPDOs missing)"
             rule = (f"{self.max_consecutive_misses} consecutive cycles and {stale_ms:.1f} ms without a fresh sample "
                     f"(bus.max_stale_s {self.max_stale_s * 1e3:g} ms)" if realtime
                     else f"{self.max_consecutive_misses} consecutive cycles")
@@ -544,7 +554,7 @@ class CyclicExchange:
                     "miss policy allows (see 'hilbridge bench', --rt-priority, --cpu): a longer "
                     "bus.max_stale_s, a longer period, or lockstep" if realtime else "")
             raise BusTimeoutError(
-                f"nodes {worst}: TPDOs missing in {rule} (last at cycle {sample.cycle}, deadline "
+                f"nodes {worst}: {what} in {rule} (last at cycle {sample.cycle}, deadline "
                 f"{self.deadline_s * 1e3:.1f} ms){hint}")
 
 

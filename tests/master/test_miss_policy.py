@@ -175,6 +175,34 @@ def test_late_sync_counted(rig):
     assert not cycle.sync_and_collect().late
 
 
+def test_late_samples_count_toward_the_miss_policy_in_cycles_and_in_time(rig):
+    """Late SYNCs, one after the other (the master stalling again and again): each sample is set
+    aside by the controller like a stale one, so the policy counts it for every joint and stops
+    the run at max_stale_s, as it would for missing TPDOs; an on-time sample ends the run."""
+    clock, bus, make = rig
+    cycle = make(max_stale_s=0.005)
+    cycle.raise_if_missing(cycle.sync_and_collect())
+    for i in range(2):  # two late cycles (0.6, then 0.6 again: a whole period after the last)
+        clock.advance((1.6 if i == 0 else 1.0) * PERIOD_S)
+        s = cycle.sync_and_collect()
+        assert s.late and s.complete
+        cycle.raise_if_missing(s)
+    assert cycle.counters.consecutive_misses == {1: 2, 2: 2}
+    s = cycle.sync_and_collect()  # on time again: the run of misses ends
+    assert not s.late
+    cycle.raise_if_missing(s)
+    assert cycle.counters.consecutive_misses == {1: 0, 2: 0}
+    with pytest.raises(BusTimeoutError, match=r"nodes \[1, 2\]: samples set aside \(SYNCs late or TPDOs missing\)"
+                                              r" in 3 consecutive cycles and \d+\.\d ms without a fresh sample"):
+        for i in range(10):
+            clock.advance((1.6 if i == 0 else 1.0) * PERIOD_S)
+            cycle.raise_if_missing(cycle.sync_and_collect())
+    # the SYNCs 1.6, 2.6, ... ms after the last fresh one: the 5th is past 5 ms (3 cycles came first)
+    assert cycle.counters.late_cycles == 2 + 5 and cycle.counters.stale_cycles == 0
+    assert cycle.counters.consecutive_misses == {1: 5, 2: 5}
+    assert cycle.counters.longest_stale_s == pytest.approx(0.0056, abs=5e-5)
+
+
 def test_timing_rows_preallocated_and_bounded(rig):
     clock, bus, make = rig
     cycle = make(max_stale_s=0.05)
