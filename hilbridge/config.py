@@ -364,8 +364,10 @@ class BusConfig:
     """The miss policy in cycles. A cycle in which a joint's TPDOs did not all arrive (by
     ``tpdo_deadline_s`` in lockstep, ``realtime_deadline_s`` in realtime) is stale: the
     sample is never fed to the controller nor reused (its signals are NaN), the previous command
-    is held (sent again; the drives also keep the last RPDO), the velocity estimator restarts, and
-    the miss is counted. Lockstep: a joint that misses this many cycles in a row stops the run.
+    is held (sent again; the drives also keep the last RPDO), the velocity and torque-rate
+    estimators difference across the gap at the next sample, and the miss is counted; in realtime a
+    sample whose SYNC left over half a period after its tick is set aside and counted the same
+    way. Lockstep: a joint that misses this many cycles in a row stops the run.
     Realtime: it stops the run only once ``max_stale_s`` has passed as well (see there). Stopping
     is the safe state: the master sends quick stop by RPDO and SDO, disables the drives and puts
     them pre-operational, and says why."""
