@@ -449,7 +449,7 @@ class CyclicExchange:
             self._stale_s[j] = 0.0
             self.counters.consecutive_misses[n] = 0
 
-    def _count_misses(self, fresh: Sequence[bool], t_sync: float) -> None:
+    def _count_misses(self, fresh: Sequence[bool] | np.ndarray, t_sync: float) -> None:
         # per joint: a fresh sample ends its run of misses, any other cycle lengthens it
         counters = self.counters
         prev = self._t_prev_sync if self._t_prev_sync is not None else t_sync
