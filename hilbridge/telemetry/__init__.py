@@ -50,6 +50,9 @@ def add_view_command(sub: Any) -> argparse.ArgumentParser:
     p.add_argument("--law", choices=["baseline", "nonadaptive", "adaptive"],
                    help="the law of the log(s) (default: from the file name; unknown: the measured signals only)")
     p.add_argument("--trajectory-period-s", type=float, help="the run's trajectory period, if it was overridden")
+    p.add_argument("--clock", choices=["lockstep", "realtime"],
+                   help="the run's bus.clock, if it was overridden: a realtime log's cycles are put on the master's "
+                        "ticks (skipped ticks, samples set aside for a late SYNC or TPDOs past the deadline)")
     add_arguments(p, default_save=False)
     p.set_defaults(func=_view_main)
     return p

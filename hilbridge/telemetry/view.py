@@ -55,6 +55,8 @@ def main(args: argparse.Namespace) -> int:
         if not args.trajectory_period_s > 0:
             raise ConfigError(f"--trajectory-period-s must be > 0, got {args.trajectory_period_s}")
         cfg = replace(cfg, trajectory=replace(cfg.trajectory, period_s=args.trajectory_period_s))
+    if getattr(args, "clock", None) is not None:
+        cfg = replace(cfg, bus=replace(cfg.bus, clock=args.clock))
     logs = [Path(x) for x in args.logs]
     for log in logs:
         if not log.is_file():
@@ -98,19 +100,73 @@ def _stream(session: TelemetrySession, name: str) -> Any:
     return open_stream(session.spec, name)
 
 
-def recompute(cfg: Any, robot: Any, law: str, traj: Any, run: ReplayedRun) -> dict[str, np.ndarray]:
+def realtime_ticks(stamps_s: np.ndarray, period_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Realtime logs: the tick of each SYNC and its lateness (s), from the log's SYNC stamps.
+
+    The master's own rule (``CyclicExchange._next_due``) run on the stamps: tick 0 at the first
+    SYNC, each next SYNC on the next tick unless it is over a whole period past it, when the
+    ticks gone by are skipped. The master decides on its clock when it starts waiting, a stamp
+    is taken as the SYNC is handed to the bus: a SYNC within a few tens of µs of a whole period
+    late may be put a tick off."""
+    n = len(stamps_s)
+    ticks = np.zeros(n, dtype=np.int64)
+    late = np.zeros(n)
+    if n == 0:
+        return ticks, late
+    t0 = float(stamps_s[0])
+    tick = 0
+    for i in range(1, n):
+        t = float(stamps_s[i])
+        tick += 1
+        due = t0 + tick * period_s
+        if t > due + period_s:
+            tick += int((t - due) // period_s)
+            due = t0 + tick * period_s
+        ticks[i], late[i] = tick, t - due
+    return ticks, late
+
+
+def set_aside(cfg: Any, run: ReplayedRun, tpdo_after_sync_us: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The tick of each replayed cycle and whether the live run set its sample aside (the runner
+    held the last command): a joint's TPDOs missing; in realtime also TPDOs after the deadline
+    or a SYNC over half a period late (the master's rules, read from the log's stamps)."""
+    stale = np.array([not bool(np.all(c.fresh)) for c in run.cycles], dtype=bool)
+    if cfg.bus.clock != "realtime":
+        return np.arange(len(run.cycles)), stale
+    period = cfg.control.period_s
+    deadline = cfg.bus.realtime_deadline_s if cfg.bus.realtime_deadline_s is not None else 0.8 * period
+    ticks, late_s = realtime_ticks(np.array([c.timestamp_s for c in run.cycles]), period)
+    with np.errstate(invalid="ignore"):
+        past_deadline = tpdo_after_sync_us * 1e-6 > deadline
+    return ticks, stale | past_deadline | (late_s > 0.5 * period)
+
+
+def recompute(cfg: Any, robot: Any, law: str, traj: Any, run: ReplayedRun, *,
+              ticks: np.ndarray | None = None, aside: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """The control step again on the replayed measurements: the controller's signals per cycle,
-    as the live run had them (NaN / held where a cycle was stale, as the runner does)."""
+    as the live run had them (NaN / held where the sample was set aside, as the runner does).
+
+    ``ticks``: the tick (trajectory index) of each cycle (default: one per cycle; a realtime log
+    skips ticks where the master stalled); ``aside``: the cycles whose sample the live run set
+    aside (default: those with a joint stale). See :func:`set_aside`."""
     params = make_params(cfg, robot, law)  # type: ignore[arg-type]
     state = initial_state(params)
     n, N = robot.n, len(run.cycles)
-    times = np.arange(N) * cfg.control.period_s
+    ticks = np.arange(N) if ticks is None else ticks
+    if aside is None:
+        aside = np.array([not bool(np.all(c.fresh)) for c in run.cycles], dtype=bool)
+    times = ticks * cfg.control.period_s
     q_d, v_d, a_d = traj.sample(times)
     out = {k: np.full((N, n), np.nan) for k in ("e", "s", "v_est", "tau_d", "tau_m_recomputed")}
     out.update(torque=np.zeros((N, n)), desired=np.zeros((N, n)), p_hat=np.full((N, len(params.unknown_columns)), np.nan),
                adapting=np.zeros(N), q_d=q_d)
+    prev_tick = -1
     for k, c in enumerate(run.cycles):
-        if not bool(np.all(c.fresh)):
+        hole = int(ticks[k]) - prev_tick - 1
+        prev_tick = int(ticks[k])
+        if hole > 0:
+            state = missed(state, hole)  # ticks the master skipped, as the runner does
+        if aside[k]:
             state = missed(state)  # as the runner does
             out["p_hat"][k] = state.p_hat
             continue
@@ -141,7 +197,9 @@ def _send_run(rec: Any, name: str, law: str | None, cfg: Any, robot: Any, traj: 
     if not run.cycles:
         say(f"view: {log}: no cycle (no SYNC after the bring-up)")
         return
-    ctrl = recompute(cfg, robot, law, traj, run) if law is not None else None
+    timing = _bus_timing(log, len(run.cycles))
+    ticks, aside = set_aside(cfg, run, timing["tpdo_us"])
+    ctrl = recompute(cfg, robot, law, traj, run, ticks=ticks, aside=aside) if law is not None else None
     adaptive = law == "adaptive"
     col.log_series_names(rec, name, joints, robot.unknown_names if adaptive else (), bus=True)
     signals: dict[str, np.ndarray] = {"q": stacked["link_position_rad"], "theta": stacked["motor_position_rad"],
@@ -151,19 +209,28 @@ def _send_run(rec: Any, name: str, law: str | None, cfg: Any, robot: Any, traj: 
         signals.update({k: ctrl[k] for k in ("q_d", "e", "s", "v_est", "tau_d", "torque", "desired")})
         diff = np.abs(ctrl["tau_m_recomputed"] - stacked["motor_torque_nm"])
         worst = float(np.nanmax(diff)) if np.isfinite(diff).any() else float("nan")
-        say(f"view: {log}: the controller run again on the log gives the commands on the bus within "
-            f"{worst:.3g} N m" + ("" if worst <= 1.1 * wire_nm else
-                                   f" (more than the wire's {wire_nm:.3g} N m: another law, config or trajectory "
-                                   "period?)"))
+        if cfg.bus.clock != "realtime":
+            say(f"view: {log}: the controller run again on the log gives the commands on the bus within "
+                f"{worst:.3g} N m" + ("" if worst <= 1.1 * wire_nm else
+                                       f" (more than the wire's {wire_nm:.3g} N m: another law, config or "
+                                       "trajectory period?)"))
+        else:
+            compared = np.isfinite(diff).all(axis=1)
+            same = int((diff[compared] <= 1.1 * wire_nm).all(axis=1).sum())
+            say(f"view: {log}: realtime: the ticks and the samples set aside (TPDOs missing or past the deadline, "
+                f"SYNC over half a period late) read from the log's stamps: {int(aside.sum())} set aside, "
+                f"{int(ticks[-1]) + 1 - len(ticks)} ticks skipped; the controller run again gives the command on the "
+                f"bus within the wire's {wire_nm:.3g} N m in {same} of {int(compared.sum())} cycles (at most "
+                f"{worst:.3g} N m off: a cycle on the edge of a rule is taken otherwise than live, by tens of µs "
+                "of stamps, and the estimators and the adaptation differ from there on)")
     view3d = robot3d_for(name, cfg)
     if view3d is not None:
         view3d.log_static(rec)
-    timing = _bus_timing(log, len(run.cycles))
     total = len(run.cycles)
     states: dict[int, str | None] = {}
     for a in range(0, total, BLOCK_ROWS):
         b = min(a + BLOCK_ROWS, total)
-        cycles = np.arange(a, b)
+        cycles = ticks[a:b]  # the time axis is the master's ticks, as live (a skipped tick has no row)
         block = col.Block(cycles, period)
         col.add_joints(block, name, joints, {k: v[a:b] for k, v in signals.items()})
         if ctrl is not None and adaptive:
@@ -176,12 +243,15 @@ def _send_run(rec: Any, name: str, law: str | None, cfg: Any, robot: Any, traj: 
             view3d.send_block(rec, cycles, period, signals["q"][a:b], signals["theta"][a:b])
         if "statusword" in stacked:
             col.send_drive_states(rec, name, cfg.node_ids, cycles, period, stacked["statusword"][a:b], states)
-    _send_events(rec, name, period, timing["events"], timing["nmt"])
+    # the events at the tick of their cycle
+    _send_events(rec, name, period, [(int(ticks[at]), level, text) for at, level, text in timing["events"]],
+                 [(int(ticks[at]), node, state) for at, node, state in timing["nmt"]])
 
 
 def _bus_timing(log: Path, n_cycles: int) -> dict[str, Any]:
-    """Per cycle from the log's timestamps: the last TPDO and the RPDOs after the SYNC (µs), the
-    frames per second over the cycle; and the events (EMCY, SDO aborts) and NMT states seen."""
+    """Per cycle from the log's timestamps: the last TPDO of the set (the first of each COB-ID)
+    and the RPDOs after the SYNC (µs), the frames per second over the cycle; and the events
+    (EMCY, SDO aborts) and NMT states seen."""
     tpdo = np.full(n_cycles, np.nan)
     rpdo = np.full(n_cycles, np.nan)
     frames = np.zeros(n_cycles)
@@ -189,6 +259,7 @@ def _bus_timing(log: Path, n_cycles: int) -> dict[str, Any]:
     events: list[tuple[int, str, str]] = []
     nmt: list[tuple[int, int, str]] = []
     k = -1
+    seen: set[int] = set()  # the TPDOs of the present cycle so far
     directions = has_directions(log)  # replay's rule: a SYNC is one the master sent, where the log says so
     for msg in can.LogReader(os.fspath(log)):
         if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
@@ -199,13 +270,16 @@ def _bus_timing(log: Path, n_cycles: int) -> dict[str, Any]:
             if k >= n_cycles:
                 break
             sync_t[k] = msg.timestamp
+            seen.clear()
             continue
         at = max(k, 0)
         if k >= 0:
             frames[k] += 1
         fc = cob & 0x780
         if k >= 0 and fc in (FunctionCode.TPDO1, FunctionCode.TPDO2, FunctionCode.TPDO3, FunctionCode.TPDO4):
-            tpdo[k] = (msg.timestamp - sync_t[k]) * 1e6
+            if cob not in seen:  # the first of each TPDO after the SYNC, as the cycle takes them
+                seen.add(cob)
+                tpdo[k] = (msg.timestamp - sync_t[k]) * 1e6
         elif k >= 0 and fc in (FunctionCode.RPDO1, FunctionCode.RPDO2, FunctionCode.RPDO3, FunctionCode.RPDO4):
             if np.isnan(rpdo[k]):
                 rpdo[k] = (msg.timestamp - sync_t[k]) * 1e6
