@@ -106,18 +106,37 @@ def _kept(out: Path) -> tuple[dict, dict]:
     return summary, lengths
 
 
-@pytest.mark.timing  # the Ctrl-C must land while the second law runs
+def _period(job: Job, law: str) -> int:
+    """The last period the job's stderr reported for ``law`` (0: none yet)."""
+    done = [int(m.group(1)) for line in job.lines if (m := re.match(rf"\[hilbridge\] {law}: period (\d+)/", line))]
+    return max(done, default=0)
+
+
+@pytest.mark.timing  # the Ctrl-C must land while the third law runs
 def test_ctrl_c_in_the_demo_keeps_finished_and_interrupted_laws(tmp_path, quick):
     """Two laws finish in the two workers, the third is interrupted by a terminal's Ctrl-C (the
     whole group), twice: the finished ones are complete, the third up to the interrupt. Coupled
     directly (the same workers and outputs as through the bus, and fast)."""
-    out = tmp_path / "demo"
-    job = Job(["demo", *quick, "--out", str(out), "--transport", "direct", "--jobs", "2", "--periods", "16", *SHORT,
-               "--laws", "nonadaptive,adaptive,baseline", "--check"])
-    # the third law starts once a worker is free; both first laws done, it is still under way
-    job.wait_for("[hilbridge] nonadaptive: period 16/16", timeout_s=240)
-    job.wait_for("[hilbridge] adaptive: period 16/16", timeout_s=240)
-    job.wait_for("[hilbridge] baseline: period 1/16", timeout_s=240)
+    laws = ("nonadaptive", "adaptive", "baseline")
+    periods = 16
+    # The third law starts once a worker is free and must still be under way when the other of the
+    # first two ends. Which law that is depends on the workers' start-up and speed (baseline costs
+    # half a cycle of the others; one worker's imports can take seconds longer): the scenario is
+    # set up again, at most three times, until a law is under way with the two others finished.
+    for attempt in range(3):
+        out = tmp_path / f"demo{attempt}"
+        job = Job(["demo", *quick, "--out", str(out), "--transport", "direct", "--jobs", "2", "--periods",
+                   str(periods), *SHORT, "--laws", ",".join(laws), "--check"])
+        end = time.monotonic() + 240
+        while sum(_period(job, law) == periods for law in laws) < 2 and time.monotonic() < end and job.proc.poll() is None:
+            time.sleep(0.01)
+        third = [law for law in laws if _period(job, law) < periods]
+        if len(third) == 1 and 0 < _period(job, third[0]) <= periods - 4:
+            break
+        job.kill()
+    else:
+        pytest.fail(f"in three tries no law was under way once the other two had finished; stderr:\n{job.stderr}")
+    third_law = third[0]
     os.killpg(job.proc.pid, signal.SIGINT)
     time.sleep(0.05)
     os.killpg(job.proc.pid, signal.SIGINT)  # a second Ctrl-C while stopping
@@ -125,16 +144,24 @@ def test_ctrl_c_in_the_demo_keeps_finished_and_interrupted_laws(tmp_path, quick)
     assert "Traceback" not in job.stderr, job.stderr
     summary, lengths = _kept(out)
     failed = summary["failed"]
+    complete = [law for law in laws if law != third_law]
     assert failed["error"] == "interrupted (Ctrl-C (SIGINT))"
-    assert failed["complete"] == ["nonadaptive", "adaptive"] and failed["not_run"] == []
-    cut = failed["partial"]["baseline"]
+    assert failed["complete"] == complete and failed["not_run"] == [], job.stderr
+    cut = failed["partial"][third_law]
     assert 0 < cut < summary["cycles"]
-    assert lengths == {"nonadaptive": summary["cycles"], "adaptive": summary["cycles"], "baseline": cut}
-    assert set(summary["runs"]) == {"nonadaptive", "adaptive", "baseline"}
-    assert len(summary["claims"]) == 3  # on the two complete laws
+    assert lengths == {**{law: summary["cycles"] for law in complete}, third_law: cut}
+    assert set(summary["runs"]) == set(laws)
+    # the claims on the two complete laws only: adaptation against non-adaptive needs both
+    claims = [c["claim"] for c in summary["claims"]]
+    if third_law == "baseline":
+        assert len(claims) == 3, claims
+    elif third_law == "nonadaptive":
+        assert claims and not any("non-adaptive" in c for c in claims), claims
+    else:
+        assert claims == [], claims
     report = (out / "report.md").read_text()
-    assert "## Stopped early" in report and f"baseline up to cycle {cut}" in report
-    assert f"part way: baseline up to cycle {cut} of {summary['cycles']}" in job.stderr
+    assert "## Stopped early" in report and f"{third_law} up to cycle {cut}" in report
+    assert f"part way: {third_law} up to cycle {cut} of {summary['cycles']}" in job.stderr
     assert job.group_gone()
 
 
