@@ -46,13 +46,19 @@ class ScriptedLink(DirectLink):
         super().command(commands)
 
 
-def _run(script):
+def make_parts(trajectory_period_s: float):
+    """The default config with a shorter trajectory, its robot, trajectory and plant at rest."""
     cfg = load_config()
-    cfg = dataclasses.replace(cfg, trajectory=dataclasses.replace(cfg.trajectory, period_s=2.0))
+    cfg = dataclasses.replace(cfg, trajectory=dataclasses.replace(cfg.trajectory, period_s=trajectory_period_s))
     robot = build_robot(cfg)
     traj = make_trajectory(cfg.trajectory, robot, source=cfg.source_path)
     plant = build_plant(cfg, robot=robot)
     plant.reset_at_rest(traj(0.0)[0])
+    return cfg, robot, traj, plant
+
+
+def _run(script):
+    cfg, robot, traj, plant = make_parts(2.0)
     link = ScriptedLink(plant, cfg.control.period_s, script)
     return run_law(cfg, robot, "adaptive", link, traj, periods=1), link
 

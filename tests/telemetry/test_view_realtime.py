@@ -9,16 +9,13 @@ import dataclasses
 import numpy as np
 import pytest
 
-from firmware_sim.physics import build_plant
 from hilbridge.config import load_config
 from hilbridge.experiment.runner import run_law
 from hilbridge.master.replay import ReplayedCycle, ReplayedRun
-from hilbridge.model import build_robot
 from hilbridge.signals import DriveCommands
 from hilbridge.telemetry import view
-from hilbridge.trajectory import make_trajectory
 
-from science.test_runner_misses import ScriptedLink
+from science.test_runner_misses import ScriptedLink, make_parts
 
 T = 0.001
 
@@ -50,12 +47,7 @@ class _Recording(ScriptedLink):
 
 
 def test_recompute_on_the_ticks_follows_the_live_run_through_skips_and_late_samples():
-    cfg = load_config()
-    cfg = dataclasses.replace(cfg, trajectory=dataclasses.replace(cfg.trajectory, period_s=0.5))
-    robot = build_robot(cfg)
-    traj = make_trajectory(cfg.trajectory, robot, source=cfg.source_path)
-    plant = build_plant(cfg, robot=robot)
-    plant.reset_at_rest(traj(0.0)[0])
+    cfg, robot, traj, plant = make_parts(0.5)
     script = {30: (True, 0), 60: (False, 2), 61: (True, 0), 200: (False, 5)}
     late = {90, 91, 300}
     link = _Recording(plant, cfg.control.period_s, script, late)
