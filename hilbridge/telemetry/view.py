@@ -105,18 +105,28 @@ def realtime_ticks(stamps_s: np.ndarray, period_s: float) -> tuple[np.ndarray, n
 
     The master's own rule (``CyclicExchange._next_due``) run on the stamps: tick 0 at the first
     SYNC, each next SYNC on the next tick unless it is over a whole period past it, when the
-    ticks gone by are skipped. The master decides on its clock when it starts waiting, a stamp
-    is taken as the SYNC is handed to the bus: a SYNC within a few tens of µs of a whole period
-    late may be put a tick off."""
-    n = len(stamps_s)
+    ticks gone by are skipped. The grid is then moved to where the SYNCs on time are (the 5th
+    percentile of the lateness: the first SYNC's stamp is late by its own path) and the rule run
+    again. The master decides on its clock when it starts waiting, a stamp is taken as the SYNC
+    is handed to the bus: a SYNC within a few tens of µs of a whole period late may be put a tick
+    off, and the lateness read here is short of the master's by the send (tens of µs)."""
+    stamps = np.asarray(stamps_s, dtype=float)
+    ticks, late = _ticks_from(stamps, period_s, float(stamps[0]) if len(stamps) else 0.0)
+    if len(stamps) > 20:
+        ticks, late = _ticks_from(stamps, period_s, float(stamps[0]) + float(np.percentile(late[1:], 5)))
+    return ticks, late
+
+
+def _ticks_from(stamps: np.ndarray, period_s: float, t0: float) -> tuple[np.ndarray, np.ndarray]:
+    n = len(stamps)
     ticks = np.zeros(n, dtype=np.int64)
     late = np.zeros(n)
     if n == 0:
         return ticks, late
-    t0 = float(stamps_s[0])
+    late[0] = stamps[0] - t0
     tick = 0
     for i in range(1, n):
-        t = float(stamps_s[i])
+        t = float(stamps[i])
         tick += 1
         due = t0 + tick * period_s
         if t > due + period_s:
@@ -126,19 +136,35 @@ def realtime_ticks(stamps_s: np.ndarray, period_s: float) -> tuple[np.ndarray, n
     return ticks, late
 
 
+#: realtime: within this fraction of a period of a rule's edge (SYNC lateness half a period; the
+#: TPDOs' deadline) the stamps cannot tell which side the master saw (the SYNC's stamp is short
+#: of the master's time by the send; a frame's stamp is where the backend takes it); there the
+#: log's own mark decides: the live run set a sample aside iff the command after it repeats the
+#: one before, to the bit
+_EDGE_LATE, _EDGE_DEADLINE = 0.15, 0.1
+
+
 def set_aside(cfg: Any, run: ReplayedRun, tpdo_after_sync_us: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The tick of each replayed cycle and whether the live run set its sample aside (the runner
     held the last command): a joint's TPDOs missing; in realtime also TPDOs after the deadline
-    or a SYNC over half a period late (the master's rules, read from the log's stamps)."""
+    or a SYNC over half a period late (the master's rules, read from the log's stamps; near a
+    rule's edge, whether the command on the bus was held: a repeat of the one before, to the bit)."""
     stale = np.array([not bool(np.all(c.fresh)) for c in run.cycles], dtype=bool)
     if cfg.bus.clock != "realtime":
         return np.arange(len(run.cycles)), stale
     period = cfg.control.period_s
     deadline = cfg.bus.realtime_deadline_s if cfg.bus.realtime_deadline_s is not None else 0.8 * period
     ticks, late_s = realtime_ticks(np.array([c.timestamp_s for c in run.cycles]), period)
+    tpdo_s = tpdo_after_sync_us * 1e-6
     with np.errstate(invalid="ignore"):
-        past_deadline = tpdo_after_sync_us * 1e-6 > deadline
-    return ticks, stale | past_deadline | (late_s > 0.5 * period)
+        by_rule = (tpdo_s > deadline) | (late_s > 0.5 * period)
+        edge = ((np.abs(late_s - 0.5 * period) < _EDGE_LATE * period)
+                | (np.abs(tpdo_s - deadline) < _EDGE_DEADLINE * period))
+    cmds = np.array([c.commands.motor_torque_nm for c in run.cycles])
+    held = np.zeros(len(cmds), dtype=bool)
+    if len(cmds) > 1:
+        held[1:] = (cmds[1:] == cmds[:-1]).all(axis=1)  # NaN (no RPDO) never equals
+    return ticks, stale | np.where(edge, held, by_rule)
 
 
 def recompute(cfg: Any, robot: Any, law: str, traj: Any, run: ReplayedRun, *,
@@ -218,11 +244,13 @@ def _send_run(rec: Any, name: str, law: str | None, cfg: Any, robot: Any, traj: 
             compared = np.isfinite(diff).all(axis=1)
             same = int((diff[compared] <= 1.1 * wire_nm).all(axis=1).sum())
             say(f"view: {log}: realtime: the ticks and the samples set aside (TPDOs missing or past the deadline, "
-                f"SYNC over half a period late) read from the log's stamps: {int(aside.sum())} set aside, "
-                f"{int(ticks[-1]) + 1 - len(ticks)} ticks skipped; the controller run again gives the command on the "
-                f"bus within the wire's {wire_nm:.3g} N m in {same} of {int(compared.sum())} cycles (at most "
-                f"{worst:.3g} N m off: a cycle on the edge of a rule is taken otherwise than live, by tens of µs "
-                "of stamps, and the estimators and the adaptation differ from there on)")
+                f"SYNC over half a period late) read from the log's stamps and, near a rule's edge, its held "
+                f"commands: {int(aside.sum())} set aside, {int(ticks[-1]) + 1 - len(ticks)} ticks skipped (the "
+                f"shutdown's SYNC included); the controller run again gives the command on the bus within the "
+                f"wire's {wire_nm:.3g} N m in {same} of {int(compared.sum())} cycles"
+                + ("" if same == int(compared.sum()) else
+                   f" (at most {worst:.3g} N m off: from a cycle taken otherwise than live on, the estimators "
+                   "and the adaptation differ)"))
     view3d = robot3d_for(name, cfg)
     if view3d is not None:
         view3d.log_static(rec)

@@ -77,17 +77,34 @@ def test_recompute_on_the_ticks_follows_the_live_run_through_skips_and_late_samp
 def test_set_aside_reads_the_masters_rules_from_the_stamps():
     cfg = load_config()
     n = 2
-    nan = np.full(n, np.nan)
 
-    def cyc(i, at, fresh=True):
-        return ReplayedCycle(i, 50.0 + at * T, None, np.full(n, fresh), DriveCommands(nan), np.zeros(n))  # type: ignore[arg-type]
+    def cyc(i, at, fresh=True, tau=None):
+        cmd = np.full(n, np.nan) if tau is None else np.full(n, tau)
+        return ReplayedCycle(i, 50.0 + at * T, None, np.full(n, fresh), DriveCommands(cmd), np.zeros(n))  # type: ignore[arg-type]
 
-    run = ReplayedRun((cyc(0, 0.0), cyc(1, 1.0), cyc(2, 2.6), cyc(3, 3.1, fresh=False), cyc(4, 6.2), cyc(5, 7.0)), 0, 0)
-    tpdo_us = np.array([300.0, 850.0, 300.0, np.nan, 300.0, 300.0])  # cycle 1's set came after 0.8 ms
+    # cycle 1: its TPDOs came 0.95 ms after the SYNC (deadline 0.8 ms); 2: SYNC 0.7 period late;
+    # 3: stale; then 4 and 5 skipped (6.2 is over a period past tick 4); 6 and 7 within the
+    # stamps' uncertainty of half a period late (0.55, 0.45): the command after 6 repeats the one
+    # before (held: set aside), the one after 7 is new (used)
+    run = ReplayedRun((cyc(0, 0.0), cyc(1, 1.0), cyc(2, 2.7), cyc(3, 3.1, fresh=False), cyc(4, 6.2, tau=1.0),
+                       cyc(5, 7.55, tau=1.0), cyc(6, 8.45, tau=2.0), cyc(7, 9.0, tau=2.5)), 0, 0)
+    tpdo_us = np.array([300.0, 950.0, 300.0, np.nan, 300.0, 300.0, 300.0, 300.0])
     realtime = dataclasses.replace(cfg, bus=dataclasses.replace(cfg.bus, clock="realtime", realtime_deadline_s=None))
     ticks, aside = view.set_aside(realtime, run, tpdo_us)
-    assert ticks.tolist() == [0, 1, 2, 3, 6, 7]  # 4 and 5 skipped (6.2 is over a period past tick 4)
-    assert aside.tolist() == [False, True, True, True, False, False]  # deadline, late SYNC, stale
+    assert ticks.tolist() == [0, 1, 2, 3, 6, 7, 8, 9]
+    assert aside.tolist() == [False, True, True, True, False, True, False, False]
     ticks, aside = view.set_aside(cfg, run, tpdo_us)  # lockstep: one cycle per SYNC, only stale set aside
     assert cfg.bus.clock == "lockstep"
-    assert ticks.tolist() == list(range(6)) and aside.tolist() == [False, False, False, True, False, False]
+    assert ticks.tolist() == list(range(8)) and aside.tolist() == [False, False, False, True] + [False] * 4
+
+
+def test_the_grid_moves_to_the_syncs_on_time():
+    # the first SYNC's stamp 40 us late by its own path, the others on their ticks: the lateness
+    # is read against the grid of the SYNCs on time, not against the first one
+    stamps = 100.0 + np.arange(50) * T
+    stamps[0] += 40e-6
+    stamps[30] += 0.3 * T
+    ticks, late = view.realtime_ticks(stamps, T)
+    assert ticks.tolist() == list(range(50))
+    assert late[0] == pytest.approx(40e-6, abs=1e-9) and late[30] == pytest.approx(0.3 * T, abs=1e-9)
+    assert np.abs(np.delete(late, [0, 30])).max() < 1e-9
