@@ -95,12 +95,17 @@ def raise_when_safe(signum: int, frame: Any) -> None:
     """Raise the interrupt for ``signum`` (:func:`interrupt_for`), unless ``frame`` is in locking
     code (:func:`in_locking_code`): then the signal is delivered again ``RETRY_S`` later."""
     if in_locking_code(frame):
-        if not _retry:
-            _retry.append(signum)
-            signal.signal(signal.SIGALRM, _redeliver)  # left in place: a timer may still fire later
-            signal.setitimer(signal.ITIMER_REAL, RETRY_S)
+        _deliver_later(signum)
         return
     raise interrupt_for(signum)
+
+
+def _deliver_later(signum: int) -> None:
+    # the signal again in RETRY_S (one pending at a time: a second one meanwhile is the same stop)
+    if not _retry:
+        _retry.append(signum)
+        signal.signal(signal.SIGALRM, _redeliver)  # left in place: a timer may still fire later
+        signal.setitimer(signal.ITIMER_REAL, RETRY_S)
 
 
 @contextlib.contextmanager
@@ -145,7 +150,7 @@ def _worker_signal(signum: int, frame: Any) -> None:
     global _armed
     if _armed:
         if in_locking_code(frame):
-            raise_when_safe(signum, frame)  # delivered again shortly, still armed
+            _deliver_later(signum)  # still armed
             return
         _armed = False  # one interrupt per law: later signals do not cut its shutdown short
         raise interrupt_for(signum)

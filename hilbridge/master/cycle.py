@@ -295,16 +295,13 @@ class CyclicExchange:
         if self._t0 is None:
             self._t0, self._tick = now, 0
             return now
-        self._tick += 1
-        due = self._t0 + self._tick * self.period_s
-        if now > due + self.period_s:
-            # a whole tick was missed: skip it rather than send a burst of SYNCs
-            skipped = int((now - due) // self.period_s)
+        tick = next_tick(self._t0, self._tick, now, self.period_s)
+        skipped = tick - self._tick - 1
+        if skipped:
             self.counters.skipped_ticks += skipped
             self._skipped = skipped
-            self._tick += skipped
-            due = self._t0 + self._tick * self.period_s
-        return due
+        self._tick = tick
+        return self._t0 + tick * self.period_s
 
     def _wait_for_tick(self) -> None:
         # notifier thread running: sleep, then spin to the tick
@@ -558,9 +555,21 @@ class CyclicExchange:
                 f"{self.deadline_s * 1e3:.1f} ms){hint}")
 
 
+def next_tick(t0_s: float, tick: int, now_s: float, period_s: float) -> int:
+    """The tick of the SYNC after the one of ``tick`` (ticks at ``t0_s + k * period_s``) when the
+    master starts waiting for it at ``now_s``: the next tick, unless ``now_s`` is over a whole
+    period past it; then the ticks gone by are skipped rather than sent late in a burst. The
+    master's rule, also read back from a log's stamps by ``hilbridge view``."""
+    tick += 1
+    due = t0_s + tick * period_s
+    if now_s > due + period_s:
+        tick += int((now_s - due) // period_s)
+    return tick
+
+
 def safe_commands(n_joints: int, command: int = Command.QUICK_STOP) -> tuple[np.ndarray, list[int]]:
     """Zero torque and the given controlword for every joint (used by shutdown)."""
     return np.zeros(n_joints), [int(command)] * n_joints
 
 
-__all__ = ["ClockMode", "CycleSample", "CycleCounters", "CyclicExchange", "safe_commands"]
+__all__ = ["ClockMode", "CycleSample", "CycleCounters", "CyclicExchange", "next_tick", "safe_commands"]

@@ -27,6 +27,7 @@ import numpy as np
 
 from hilbridge.control import LAWS, Desired, initial_state, make_params, missed, step
 from hilbridge.errors import ConfigError, ProtocolError
+from hilbridge.master.cycle import next_tick
 from hilbridge.master.emcy import EmcyRecord
 from hilbridge.master.layout import make_layout
 from hilbridge.master.replay import ReplayedRun, replay
@@ -103,7 +104,7 @@ def _stream(session: TelemetrySession, name: str) -> Any:
 def realtime_ticks(stamps_s: np.ndarray, period_s: float) -> tuple[np.ndarray, np.ndarray]:
     """Realtime logs: the tick of each SYNC and its lateness (s), from the log's SYNC stamps.
 
-    The master's own rule (``CyclicExchange._next_due``) run on the stamps: tick 0 at the first
+    The master's own rule (:func:`hilbridge.master.cycle.next_tick`) run on the stamps: tick 0 at the first
     SYNC, each next SYNC on the next tick unless it is over a whole period past it, when the
     ticks gone by are skipped. The grid is then moved to where the SYNCs on time are (the 5th
     percentile of the lateness: the first SYNC's stamp is late by its own path) and the rule run
@@ -127,12 +128,8 @@ def _ticks_from(stamps: np.ndarray, period_s: float, t0: float) -> tuple[np.ndar
     tick = 0
     for i in range(1, n):
         t = float(stamps[i])
-        tick += 1
-        due = t0 + tick * period_s
-        if t > due + period_s:
-            tick += int((t - due) // period_s)
-            due = t0 + tick * period_s
-        ticks[i], late[i] = tick, t - due
+        tick = next_tick(t0, tick, t, period_s)
+        ticks[i], late[i] = tick, t - (t0 + tick * period_s)
     return ticks, late
 
 
@@ -144,12 +141,17 @@ def _ticks_from(stamps: np.ndarray, period_s: float, t0: float) -> tuple[np.ndar
 _EDGE_LATE, _EDGE_DEADLINE = 0.15, 0.1
 
 
+def _stale(run: ReplayedRun) -> np.ndarray:
+    # per cycle: a joint's TPDOs missing (the runner holds the command for such a cycle)
+    return np.array([not bool(np.all(c.fresh)) for c in run.cycles], dtype=bool)
+
+
 def set_aside(cfg: Any, run: ReplayedRun, tpdo_after_sync_us: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The tick of each replayed cycle and whether the live run set its sample aside (the runner
     held the last command): a joint's TPDOs missing; in realtime also TPDOs after the deadline
     or a SYNC over half a period late (the master's rules, read from the log's stamps; near a
     rule's edge, whether the command on the bus was held: a repeat of the one before, to the bit)."""
-    stale = np.array([not bool(np.all(c.fresh)) for c in run.cycles], dtype=bool)
+    stale = _stale(run)
     if cfg.bus.clock != "realtime":
         return np.arange(len(run.cycles)), stale
     period = cfg.control.period_s
@@ -180,7 +182,7 @@ def recompute(cfg: Any, robot: Any, law: str, traj: Any, run: ReplayedRun, *,
     n, N = robot.n, len(run.cycles)
     ticks = np.arange(N) if ticks is None else ticks
     if aside is None:
-        aside = np.array([not bool(np.all(c.fresh)) for c in run.cycles], dtype=bool)
+        aside = _stale(run)
     times = ticks * cfg.control.period_s
     q_d, v_d, a_d = traj.sample(times)
     out = {k: np.full((N, n), np.nan) for k in ("e", "s", "v_est", "tau_d", "tau_m_recomputed")}
