@@ -354,13 +354,18 @@ class CyclicExchange:
         # call (no vDSO), 5-20 us each on a loaded virtual machine, and four a cycle cost more
         # than the work they would measure
         cpu_now = timing is not None and timing.n % CPU_EVERY == 0
+        cpu0 = 0.0
+        # realtime: from the tick to the SYNC only the send (the SYNC's lateness is the figure the
+        # issue bounds). The heartbeat that falls due and the CPU clock's read come after it: each
+        # is a system call, and before the SYNC they were most of its path's p99 (a send every
+        # 100th cycle, a read every CPU_EVERY-th; docs/performance.md)
         if polling:
             if realtime:
                 self._wait_for_tick_polling()
-            cpu0 = time.thread_time() if cpu_now else 0.0
-            if not realtime:
-                self._drain()  # realtime: received in the wait for the tick
-            network.service_periodic()  # the master's heartbeat, from this thread (see there)
+            else:
+                cpu0 = time.thread_time() if cpu_now else 0.0
+                self._drain()
+                network.service_periodic()  # the master's heartbeat, from this thread (see there)
             if self.emcy is not None and self.emcy.pending:
                 self.emcy.raise_if_fault()
         else:
@@ -368,15 +373,22 @@ class CyclicExchange:
                 self.emcy.raise_if_fault()
             if realtime:
                 self._wait_for_tick()
-            cpu0 = time.thread_time() if cpu_now else 0.0
-        wait = self.deadline_s if deadline_s is None else deadline_s
+            else:
+                cpu0 = time.thread_time() if cpu_now else 0.0
         # the SYNC's time is taken as soon as the backend has it (_stamp_sync), before the
         # network records it: the recording is bookkeeping, not the SYNC's path to the drives
         network.send(self._sync_frame, before_send=self._open_window, after_send=self._stamp_sync)
         clock = self._clock
         t_sync = self._t_sync
         self._cycle += 1
+        wait = self.deadline_s if deadline_s is None else deadline_s
         if realtime:
+            if cpu_now:
+                # the cycle's CPU time counts its SYNC's path too: that path, from the wake-up to
+                # the SYNC out, is work with no wait in it, taken here by its wall time
+                cpu0 = time.thread_time() - (t_sync - self._woke)
+            if polling:
+                network.service_periodic()  # the master's heartbeat, while the drives answer
             network.flush()  # the log up to this SYNC (see send_commands), while the drives answer
         if polling:
             self._collect_polling(t_sync + wait, wait)
