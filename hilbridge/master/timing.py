@@ -31,13 +31,15 @@ class CycleTiming:
         sync_late_s: SYNC sent after its tick (NaN in lockstep: there is no tick).
         woke_late_s: the wait for the tick ended after it (the previous cycle overran the
             period, or the thread got the CPU late); ``sync_late_s - woke_late_s`` is the SYNC's
-            own path (what is received before it, the send). NaN in lockstep.
+            own path (the send, and the few checks before it). NaN in lockstep.
         tpdo_after_sync_s: the last TPDO of the cycle after its SYNC (NaN: incomplete cycle).
         rpdo_after_sync_s: the cycle's RPDOs sent after its SYNC (the path through the controller:
             past the period, the next SYNC is late).
         cpu_s: CPU time of the master's work in the cycle, on every ``CPU_EVERY``-th cycle
             (``hilbridge.master.cycle``; NaN in the others: reading a thread's CPU clock is a
-            system call, and four a cycle cost more than the work they measure).
+            system call, and four a cycle cost more than the work they measure). In real time
+            the clock is read right after the SYNC (not on its path) and the SYNC's path is
+            counted by its wall time: it has no wait in it.
         n: rows written.
         dropped: cycles past the capacity (not kept).
     """

@@ -118,6 +118,17 @@ def realtime_ticks(stamps_s: np.ndarray, period_s: float) -> tuple[np.ndarray, n
     return ticks, late
 
 
+def ticks_skipped(ticks: np.ndarray, commands: np.ndarray) -> int:
+    """The ticks the master skipped in a realtime run, from the ticks of its SYNCs (:func:`realtime_ticks`)
+    and the commands after each ((cycles, n), NaN where none came). A last SYNC with no command
+    after it is the shutdown's (it applies the drives' quick stop), not a cycle of the run: the
+    gap before it is not counted."""
+    n = len(ticks)
+    if n > 1 and not np.isfinite(np.asarray(commands, dtype=float)[-1]).any():
+        n -= 1
+    return int(ticks[n - 1]) + 1 - n if n else 0
+
+
 def _ticks_from(stamps: np.ndarray, period_s: float, t0: float) -> tuple[np.ndarray, np.ndarray]:
     n = len(stamps)
     ticks = np.zeros(n, dtype=np.int64)
@@ -247,8 +258,8 @@ def _send_run(rec: Any, name: str, law: str | None, cfg: Any, robot: Any, traj: 
             same = int((diff[compared] <= 1.1 * wire_nm).all(axis=1).sum())
             say(f"view: {log}: realtime: the ticks and the samples set aside (TPDOs missing or past the deadline, "
                 f"SYNC over half a period late) read from the log's stamps and, near a rule's edge, its held "
-                f"commands: {int(aside.sum())} set aside, {int(ticks[-1]) + 1 - len(ticks)} ticks skipped (the "
-                f"shutdown's SYNC included); the controller run again gives the command on the bus within the "
+                f"commands: {int(aside.sum())} set aside, {ticks_skipped(ticks, stacked['motor_torque_nm'])} ticks "
+                f"skipped; the controller run again gives the command on the bus within the "
                 f"wire's {wire_nm:.3g} N m in {same} of {int(compared.sum())} cycles"
                 + ("" if same == int(compared.sum()) else
                    f" (at most {worst:.3g} N m off: from a cycle taken otherwise than live on, the estimators "

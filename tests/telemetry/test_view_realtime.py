@@ -108,3 +108,14 @@ def test_the_grid_moves_to_the_syncs_on_time():
     assert ticks.tolist() == list(range(50))
     assert late[0] == pytest.approx(40e-6, abs=1e-9) and late[30] == pytest.approx(0.3 * T, abs=1e-9)
     assert np.abs(np.delete(late, [0, 30])).max() < 1e-9
+
+
+def test_ticks_skipped_leaves_out_the_shutdown_sync():
+    # ticks 0 1 2 5 6 (three skipped before the 4th SYNC), then the shutdown's SYNC 40 ticks on,
+    # with no command after it (it applies the drives' quick stop): the gap before it is no skip
+    ticks = np.array([0, 1, 2, 5, 6, 46])
+    commands = np.array([[1.0, 2.0]] * 5 + [[np.nan, np.nan]])
+    assert view.ticks_skipped(ticks, commands) == 2
+    # a last SYNC that has a command is a cycle of the run: its gap counts
+    assert view.ticks_skipped(ticks, np.ones((6, 2))) == 41
+    assert view.ticks_skipped(ticks[:1], commands[:1]) == 0
