@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import contextlib
 import gc
 import json
 import os
@@ -271,8 +272,10 @@ def _inside(spec_path: Path) -> dict[str, dict]:
     results = {}
     for k, (name, v) in enumerate(spec["variants"].items()):
         print(f"[bench] realtime: {name}", file=sys.stderr, flush=True)
-        results[name] = _run_pair(out / f"run{k}", spec["seconds"], spec["floor_s"], fw_args=v["fw"],
-                                  hb_args=v["hb"], spin_s=v["spin_s"])
+        # the run's own report (its claims, where it wrote) on stderr: the benchmark's stdout is its JSON
+        with contextlib.redirect_stdout(sys.stderr):
+            results[name] = _run_pair(out / f"run{k}", spec["seconds"], spec["floor_s"], fw_args=v["fw"],
+                                      hb_args=v["hb"], spin_s=v["spin_s"])
     (out / "results.json").write_text(json.dumps(results))
     return results
 

@@ -200,8 +200,9 @@ TARGET_US = 10.0
 
 #: the figures of a real-time run kept per round (hilbridge.benchmarks.realtime's names)
 _RT_KEYS = ("cycles", "missed", "late_syncs", "skipped_ticks", "stale_cycles", "late_cycles", "sync_late_us_p50",
-            "sync_late_us_p99", "sync_late_us_max", "rpdo_after_sync_us_p99", "floor_late_us_p99", "m_hat_rel_error",
-            "failed")
+            "sync_late_us_p99", "sync_late_us_max", "woke_late_us_p99", "sync_path_us_p99", "tpdo_after_sync_us_p50",
+            "tpdo_after_sync_us_p99", "rpdo_after_sync_us_p99", "master_cpu_us_p50", "floor_late_ticks",
+            "floor_late_us_p99", "m_hat_rel_error", "failed")
 
 
 def realtime(quick: bool = False, *, rounds: int = 1, seconds: float | None = None) -> dict[str, Any]:
