@@ -48,7 +48,11 @@ OPEN_TARGETS = ("realtime_1khz.checks.completed", "realtime_1khz.checks.missed_v
                 "peer_canopen.ratio_pass",
                 # issue 9: met in some quick runs, missed in others (the pairs' quartiles span tens of
                 # µs on the shared machine): not enforced until it holds with a margin
-                "telemetry_overhead_pass")
+                "telemetry_overhead_pass",
+                # issue 9, the real-time run with telemetry against the same run without, one round of
+                # 5 s each: the misses of two runs next to each other differ by several times on this
+                # machine (from 0.06 to 6 times over eight rounds), whichever has the telemetry
+                "realtime_telemetry.checks.completed", "realtime_telemetry.checks.missed_vs_without")
 
 #: The parts, in the order they run (module of hilbridge.benchmarks).
 PARTS = ("controller", "physics", "realtime", "canopen_peer", "canopen_realtime", "telemetry", "socketcan")

@@ -31,6 +31,11 @@ the loop's). Quick: 6 pairs of 2000-cycle runs; full: 15 pairs of 5000. Returns 
   a cycle (the stores that land in the shared block with a telemetry), for scale.
 
 Each run is the runner's own loop (``run_law``), so the cost measured is the cost of the real path.
+
+- ``realtime_telemetry``: the real-time 1 kHz run (firmware-sim in its own process, every means of
+  :mod:`hilbridge.benchmarks.realtime`) without telemetry and with ``--rerun save``, one round
+  (:func:`realtime`): each run's misses, lateness and floor, the recording's rows, and
+  ``checks.{completed,recorded,missed_vs_without}``.
 """
 
 from __future__ import annotations
@@ -191,6 +196,7 @@ def measure(quick: bool = False) -> dict[str, Any]:
         "telemetry_pairs": pairs,
         "telemetry_cycles_per_run": int(round(seconds / cfg.control.period_s)),
         "telemetry_overhead_pass": bool(med <= TARGET_US),
+        **realtime(quick),
     }
 
 
@@ -213,9 +219,12 @@ def realtime(quick: bool = False, *, rounds: int = 1, seconds: float | None = No
     SYNC lateness, the floor of the same run, its checks) and for the run with telemetry the
     recording's rows against its cycles (``telemetry_rows``: the cycles of the recording's
     ``adaptive/joint/<first>/position``); over the rounds whose two runs both completed the
-    totals and ``missed_ratio_with_to_without`` (the runs that did not complete counted apart). Quick: 5 s each (2 s of floor); full: 60 s (5 s of floor);
-    ``seconds`` overrides. Not in :func:`measure`: it takes the quiet machine's real time, so it
-    runs when asked (``--realtime``)."""
+    totals and ``missed_ratio_with_to_without`` (the runs that did not complete counted apart),
+    and ``checks``: ``completed`` (every run), ``recorded`` (every cycle in the recording) and
+    ``missed_vs_without`` (the issue's "the real-time run holds with telemetry on": at most twice
+    the misses without, over the rounds whose two runs completed). Quick: 5 s each (2 s of floor);
+    full: 60 s (5 s of floor); ``seconds`` overrides. :func:`measure` runs one round of it after
+    the pairs (``tools/bench``: about 30 s in quick mode)."""
     from hilbridge.benchmarks import realtime as rt
     from hilbridge.telemetry import entities as ent
     from hilbridge.telemetry import readback
@@ -248,7 +257,18 @@ def realtime(quick: bool = False, *, rounds: int = 1, seconds: float | None = No
     both = [r for r in per_round if all((r[name]["checks"] or {}).get("completed") for name in names)]
     total = {name: sum(int(r[name]["missed"] or 0) for r in both) for name in names}
     cycles = {name: sum(int(r[name]["cycles"] or 0) for r in both) for name in names}
+    # no cycle dropped: as many rows as the run had cycles, also in a run that stopped early
+    recorded = all(r["with_telemetry"]["telemetry_rows"] == (r["with_telemetry"]["cycles"] or 0) for r in per_round)
     return {"realtime_telemetry": {
+        "checks": {
+            # every run of both variants completed (a stall of the whole machine can stop one)
+            "completed": len(both) == len(per_round),
+            # the recording has every cycle of every run with telemetry, none dropped (a run that
+            # stopped early: up to where it stopped)
+            "recorded": recorded,
+            # the issue's 'the real-time run holds with telemetry on': no more than twice the
+            # misses of the runs without, over the rounds whose two runs completed
+            "missed_vs_without": bool(both) and total["with_telemetry"] <= 2 * total["without_telemetry"]},
         "seconds_per_run": seconds, "rounds": per_round,
         "rounds_both_completed": len(both),
         "runs_not_completed": {name: sum(not (r[name]["checks"] or {}).get("completed") for r in per_round)
