@@ -73,7 +73,15 @@ _retry: list[int] = []  # the signal to deliver again when the timer fires
 
 def in_locking_code(frame: Any) -> bool:
     """The main thread, interrupted at ``frame``, is inside threading's or queue's own code outside
-    a blocking wait: an exception raised there may leave a lock held."""
+    a blocking wait: an exception raised there may leave a lock held.
+
+    A frame of this module's own handlers is passed over: a signal can interrupt a handler (the
+    retry timer's SIGALRM fired while a handler that deferred was still running, a loaded
+    machine), and the code the first one interrupted is what decides. Judged on the handler's
+    frame, the second signal raised through both handlers into the locking code below them and
+    left a queue's lock held (seen in CI: ``tests/cli/test_interrupt_locks.py``)."""
+    while frame is not None and frame.f_code.co_filename == __file__:
+        frame = frame.f_back
     code = frame.f_code if frame is not None else None
     return code is not None and code.co_filename in _LOCKING_FILES and code.co_name not in _INTERRUPTIBLE
 

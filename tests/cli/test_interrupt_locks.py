@@ -42,6 +42,25 @@ def test_locking_code_is_recognised_and_waits_are_not():
     assert not interrupt.in_locking_code(ns["wait"]())
 
 
+def _handler_frame_over(path: str):
+    """A frame of the interrupt module's own code whose caller is in ``path``: a handler running
+    over locking code, as the interpreter passes it to a second signal's handler."""
+    ns: dict = {"sys": sys}
+    exec(compile("def handler():\n    return sys._getframe()\n", interrupt.__file__, "exec"), ns)  # noqa: S102
+    exec(compile("def locked():\n    return handler()\n", path, "exec"), ns)  # noqa: S102
+    return ns["locked"]()
+
+
+def test_a_signal_that_interrupts_a_handler_is_judged_on_the_code_the_handler_interrupted():
+    # seen in CI: the retry timer's SIGALRM fired while a handler that had deferred (inside
+    # Condition.__enter__) was still running; judged on the handler's own frame it raised through
+    # both handlers into __enter__, and the queue's lock was left held
+    over_lock = _handler_frame_over(threading.__file__)
+    assert over_lock.f_code.co_filename == interrupt.__file__
+    assert interrupt.in_locking_code(over_lock)
+    assert not interrupt.in_locking_code(_handler_frame_over(__file__))
+
+
 def test_a_signal_in_locking_code_is_raised_a_moment_later_outside_it():
     with interrupt.sigterm_raises():
         # the handler as the interpreter would call it, the main thread inside threading.py
