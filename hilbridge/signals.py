@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from hilbridge.fastinit import fast_init
 from hilbridge.protocol.signal_table import COMMANDED, MEASURED, CyclicSignal
 
 MEASUREMENT_FIELDS: tuple[str, ...] = tuple(s.name for s in MEASURED)
@@ -34,7 +35,7 @@ def _container(name: str, signals: tuple[CyclicSignal, ...], doc: str) -> type:
     fields += [(s.name, "np.ndarray | None", dataclasses.field(default=None)) for s in signals if s not in required]
     lines = [doc, "", "Attributes (one entry per joint):"]
     lines += [f"    {s.name}: {s.description}" + (f" ({s.unit})" if s.unit else "") for s in signals]
-    cls = dataclasses.make_dataclass(name, fields, frozen=True, slots=True)
+    cls = fast_init(dataclasses.make_dataclass(name, fields, frozen=True, slots=True))
     cls.__module__ = __name__  # so that pickling (worker processes) finds it here
     cls.__doc__ = "\n".join(lines)
     return cls

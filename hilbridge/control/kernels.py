@@ -146,3 +146,20 @@ def torques(t_plus, t_minus, y_plus, y_minus, columns, refs, tau, tau_dot, p_hat
                     g += y2[j, k] * refs[S, j]
                 p_new[k] = p_hat[k] - period_ka[k] * g
     return out, clamped, p_new, adapting, finite
+
+
+def compiled(kernel):
+    """The one compiled version of ``kernel`` (its signature is explicit), called without numba's
+    dispatch: the dispatcher types every argument on every call to pick the version (13 arrays
+    and numbers here; what that bought: docs/performance.md). Wrong argument types are
+    still a TypeError (the compiled entry cannot unbox them). The dispatcher itself where numba
+    keeps no single compiled version."""
+    try:
+        (result,) = kernel.overloads.values()
+        return result.entry_point
+    except (AttributeError, ValueError):
+        return kernel
+
+
+references_compiled = compiled(references)
+torques_compiled = compiled(torques)

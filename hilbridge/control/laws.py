@@ -56,6 +56,7 @@ import pinocchio as pin
 
 from hilbridge.config import HilConfig
 from hilbridge.errors import ConfigError, NonFiniteSignalError
+from hilbridge.fastinit import fast_init
 from hilbridge.model.dynamics import Dynamics
 from hilbridge.model.robot import RobotModel
 from hilbridge.signals import DriveCommands, DriveMeasurements
@@ -131,6 +132,7 @@ def _derive(p: ControllerParams) -> _Derived:
         columns=np.asarray(p.unknown_columns, dtype=np.intp), no_columns=np.empty((len(J), 0)))
 
 
+@fast_init
 @dataclass(frozen=True)
 class ControllerState:
     """What the controller carries from one cycle to the next."""
@@ -154,6 +156,7 @@ def missed(state: ControllerState, cycles: int = 1) -> ControllerState:
     return replace(state, prev_age=state.prev_age + cycles, cycle=state.cycle + cycles)
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class Desired:
     """Desired link trajectory at this cycle: position (rad), velocity (rad/s), acceleration (rad/s^2)."""
@@ -296,7 +299,7 @@ def step(params: ControllerParams, state: ControllerState, meas: DriveMeasuremen
     first = state.q_fine_prev is None
     v_prev = _f64(state.v_est)
     # velocity estimate, clamped desired state (reported), (23, 24) and b = a_r - Lambda s
-    refs, desired_clamped, finite = kernels.references(
+    refs, desired_clamped, finite = kernels.references_compiled(
         *inputs, v_prev, v_prev if state.q_fine_prev is None else _f64(state.q_fine_prev), first,
         c.joint_refs, dt_s, alpha)
     if not finite:
@@ -314,7 +317,7 @@ def step(params: ControllerParams, state: ControllerState, meas: DriveMeasuremen
         y_plus = y_minus = c.no_columns
     # tau_d = -K_s s + (M_known a_r + C v_r + g) + J_eff a_r [+ Y_m2 p_hat], K_s = (M_known + J_eff) Lambda;
     # tau_m (16) or (21, 25, 27); p_hat (28) with its dead zone
-    out, torque_clamped, p_hat, adapting, finite = kernels.torques(
+    out, torque_clamped, p_hat, adapting, finite = kernels.torques_compiled(
         t_plus, t_minus, y_plus, y_minus, c.columns, refs, tau, tau_dot, _f64(state.p_hat), c.joint_torques,
         int(c.law_code), params.dead_zone_c0, c.period_ka)
     if not finite:

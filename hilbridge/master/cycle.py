@@ -55,6 +55,7 @@ from enum import IntEnum
 import numpy as np
 
 from hilbridge.errors import BusTimeoutError, ConfigError, NodeFaultError, ProtocolError
+from hilbridge.fastinit import fast_init
 from hilbridge.protocol import codec
 from hilbridge.protocol.cia402 import Command, state_from_statusword
 from hilbridge.protocol.constants import Cia402State
@@ -75,6 +76,7 @@ class ClockMode(IntEnum):
     REALTIME = 1
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class CycleSample:
     """The measurements of one SYNC.

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hilbridge.errors import ProtocolError
+from hilbridge.fastinit import fast_init
 from hilbridge.protocol import pdo, signal_table
 from hilbridge.protocol.od import load_dictionary
 from hilbridge.protocol.pdo import NodePdos
@@ -239,6 +240,7 @@ def make_layout(node_ids: Sequence[int], nodes: Mapping[int, NodePdos] | None = 
     return dataclasses.replace(out, decode_slots=decode, encode_values=encode)
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class DecodedCycle:
     """The measurements of one SYNC and which joints they are complete for."""

@@ -11,11 +11,13 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from hilbridge.errors import ProtocolError
+from hilbridge.fastinit import fast_init
 
 if TYPE_CHECKING:  # python-can is imported lazily: the pure layer must not need it
     import can
 
 
+@fast_init
 @dataclass(frozen=True, slots=True)
 class Frame:
     """One classic CAN data frame with an 11-bit identifier.
