@@ -230,6 +230,8 @@ def run_law(cfg: HilConfig, robot: RobotModel, law: str, link: DriveLink, traj: 
                     srows.put(k, info)  # the step's signals into the shared rows, then the row counter
             k += 1
             rec.rows = k
+            if telemetry is not None:
+                telemetry.tick()  # every flush_s: the master's timing rows and counters to the sender
             if progress is not None and k >= next_report:
                 progress(law, k // per_period, periods)
                 next_report = (k // per_period + 1) * per_period

@@ -305,6 +305,13 @@ class CyclicExchange:
         self._tick = tick
         return self._t0 + tick * self.period_s
 
+    def next_tick_s(self) -> float | None:
+        """Realtime: the time of the next tick on the cycle's clock, as things stand (s); None in
+        lockstep and before the first SYNC."""
+        if self.mode != ClockMode.REALTIME or self._t0 is None:
+            return None
+        return self._t0 + (self._tick + 1) * self.period_s
+
     def _wait_for_tick(self) -> None:
         # notifier thread running: sleep, then spin to the tick
         self._due = due = self._next_due(self._clock())

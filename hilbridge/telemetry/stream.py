@@ -11,11 +11,15 @@ calls rerun, never waits for the sender, and no longer shares its interpreter lo
 flushes (0.1-0.6 ms each: a thread of the control process holding the lock that long delayed
 cycles, docs/telemetry.md).
 
-What stays in the control process is :class:`RunTelemetry`'s monitor thread: every ``flush_s``
-it copies the master's timing rows into the shared block and sends the master's counters
-(frames, misses, the drives' NMT states), the EMCY and SDO-abort events as small messages on
-the sender's stdin, never blocking (a full pipe: the counters wait for the next round). A few
-tens of µs a round with the lock held, instead of a flush's milliseconds.
+What stays in the control process is :class:`RunTelemetry`'s round, every ``flush_s``: it copies
+the master's timing rows into the shared block and sends the master's counters (frames, misses,
+the drives' NMT states), the EMCY and SDO-abort events as small messages on the sender's stdin,
+never blocking (a full pipe: the counters wait for the next round). The loop runs it itself
+(:meth:`RunTelemetry.tick`, once a cycle after its command; in real time only in a cycle with
+:data:`RunTelemetry.ROUND_MIN_S` left before the next tick). It was a thread of its own: the
+cycle thread then waited for the interpreter lock whenever the round held it, at any instant of
+the cycle, also right before a tick (the real-time run with telemetry missed several times as
+many cycles as without, docs/telemetry.md).
 
 A failure of the sender (a viewer gone, a full disk, the process killed) turns the telemetry off
 with one line on stderr; the run goes on. A failure of the run (an exception, Ctrl-C, the
@@ -25,6 +29,7 @@ recording is complete up to the failure.
 
 from __future__ import annotations
 
+import math
 import os
 import select
 import signal
@@ -38,7 +43,6 @@ from typing import Any
 from hilbridge.protocol import codec
 from hilbridge.protocol.constants import FunctionCode, describe
 from hilbridge.protocol.frames import Frame
-from hilbridge.rerunio import background_thread_settings
 
 from .shared import ROWS, TIMING_ROWS, SharedRows, encode, send_nowait
 
@@ -180,11 +184,10 @@ class RunTelemetry:
         self.failed: str | None = None
         self.sent = 0  # rows the sender sent (known once it has ended)
         self.sender_cpu_s = 0.0  # the sender process's CPU time (s), once it has ended
-        self.monitor_cpu_s = 0.0  # the monitor thread's CPU time (s), once the run has ended
+        self.monitor_cpu_s = 0.0  # the rounds' CPU time on the loop's thread (s)
         self._rows_total = 0
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-        self._lock = threading.Lock()  # the monitor's round: its thread, or the end of the run
+        self._next_round_s = math.inf  # perf_counter time of the next round (tick); set by start
+        self._lock = threading.Lock()  # the round: the loop's tick, or the end of the run
         self._events: deque[tuple[str, str]] = deque()  # (level, text) not yet handed to the sender
         self._events_lock = threading.Lock()
         self._emcy_seen = 0
@@ -217,19 +220,44 @@ class RunTelemetry:
             return None
 
     def start(self, run: Any, robot: Any) -> None:
-        """Before the first cycle: the monitor thread. Never raises."""
+        """Before the first cycle: the first round (the first bus row's differences start there).
+        Never raises."""
         if self.shared is None or self.failed is not None:
             return
-        self._round()  # the counters at the start: the first bus row's differences start here
-        self._thread = threading.Thread(target=self._loop, name=f"telemetry-{self.law}", daemon=True)
-        self._thread.start()
+        cpu0 = time.thread_time()
+        self._safe_round()
+        self.monitor_cpu_s += time.thread_time() - cpu0
+        self._next_round_s = time.perf_counter() + self.flush_s
+
+    #: real time: a round (tens of µs, more on a loaded machine) only in a cycle that has at least
+    #: this long left before the next tick; otherwise it waits for the next cycle (s)
+    ROUND_MIN_S = 300e-6
+
+    def tick(self) -> None:
+        """Once a cycle, after the command: every ``flush_s`` the round (the master's timing rows
+        and counters, the events) on the loop's own thread. Never raises."""
+        now = time.perf_counter()
+        if now < self._next_round_s:
+            return
+        cycle = self.master.cycle if self.master is not None else None
+        due = cycle.next_tick_s() if cycle is not None else None
+        if due is not None and due - now < self.ROUND_MIN_S:
+            return  # too close to the next tick: a later cycle
+        self._next_round_s = now + self.flush_s
+        cpu0 = time.thread_time()
+        self._safe_round()
+        self.monitor_cpu_s += time.thread_time() - cpu0
+
+    def _safe_round(self) -> None:
+        try:
+            self._round()
+        except Exception as err:  # noqa: BLE001 - telemetry never stops a run
+            self._fail(f"{type(err).__name__}: {err}")
 
     def stop(self, run: Any) -> None:
-        """After the last cycle (or a failure): the final row count, the last round of the
-        monitor, the run's arrays private again. Never raises."""
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(5.0)
+        """After the last cycle (or a failure): the final row count, the last round, the run's
+        arrays private again. Never raises."""
+        self._next_round_s = math.inf
         shared = self.shared
         if shared is None:
             return
@@ -266,21 +294,7 @@ class RunTelemetry:
             if self.shared is not None:
                 self.shared.close()
 
-    # --- the monitor --------------------------------------------------------------------------
-    def _loop(self) -> None:
-        # below the cycle thread's priority, on its CPU: it runs in the cycle thread's idle time, and
-        # holds the interpreter lock there for a round (tens of µs) without another CPU's real-time
-        # process (the emulated drives) preempting it meanwhile
-        background_thread_settings(holds_interpreter=True, keep_cpu=True)
-        cpu0 = time.thread_time()
-        try:
-            while not self._stop.wait(self.flush_s):
-                self._round()
-        except Exception as err:  # noqa: BLE001 - telemetry never stops a run
-            self._fail(f"{type(err).__name__}: {err}")
-        finally:
-            self.monitor_cpu_s = time.thread_time() - cpu0
-
+    # --- the round ----------------------------------------------------------------------------
     def _round(self) -> None:
         """What the sender cannot read itself: the master's timing rows (into the block), its
         counters and the events (messages)."""

@@ -144,7 +144,7 @@ def test_the_sender_killed_mid_run_the_run_goes_on_and_says_so_once(tmp_path, ca
         if k == 200:
             os.kill(tel.sender.pid, signal.SIGKILL)
         if k == 201:
-            time.sleep(0.3)  # the monitor's next round sees it
+            time.sleep(0.3)  # the next round (the loop's tick) sees it
 
     cfg, robot, traj, link, tel = _run(tmp_path, kill)
     got = run_law(cfg, robot, "adaptive", link, traj, periods=1)
@@ -274,3 +274,37 @@ def test_the_sender_lowers_itself_off_the_control_cpu():
     cpus, policy, nice = json.loads(child.stdout)
     assert cpus and control not in cpus, child.stdout + child.stderr
     assert policy == os.SCHED_OTHER and nice >= NICE
+
+
+def test_the_loops_tick_runs_a_round_every_flush_and_never_close_before_a_tick():
+    # the round runs on the loop's own thread (a thread of its own held the interpreter lock at any
+    # instant of the cycle, right before a tick too); in real time only with ROUND_MIN_S left
+    tel = RunTelemetry.__new__(RunTelemetry)
+    rounds: list[float] = []
+    tel._round = lambda: rounds.append(time.perf_counter())  # type: ignore[method-assign]
+    tel.flush_s, tel.monitor_cpu_s, tel.failed = 0.05, 0.0, None
+    next_tick = [None]
+
+    class Cycle:
+        def next_tick_s(self):
+            return next_tick[0]
+
+    class Master:
+        cycle = Cycle()
+
+    tel.master = Master()
+    tel._next_round_s = time.perf_counter() + 10.0
+    tel.tick()
+    assert rounds == []  # not due
+    tel._next_round_s = 0.0
+    tel.tick()
+    assert len(rounds) == 1 and tel._next_round_s - rounds[0] > 0.04  # due: one round, the next a flush on
+    tel.tick()
+    assert len(rounds) == 1
+    tel._next_round_s = 0.0
+    next_tick[0] = time.perf_counter() + 0.5 * RunTelemetry.ROUND_MIN_S
+    tel.tick()
+    assert len(rounds) == 1  # too close to the next tick: a later cycle
+    next_tick[0] = time.perf_counter() + 10 * RunTelemetry.ROUND_MIN_S
+    tel.tick()
+    assert len(rounds) == 2
