@@ -24,7 +24,7 @@ def fast_init(cls: T) -> T:
     class this does not cover (not frozen, keyword-only fields, ``default_factory``, ``InitVar``,
     fields left out of ``__init__``) keeps its own, unchanged."""
     params = getattr(cls, "__dataclass_params__", None)
-    if params is None or not params.frozen or getattr(params, "kw_only", False):
+    if params is None or not params.frozen:
         return cls
     fields = dataclasses.fields(cls)
     own_vars = getattr(cls, "__dataclass_fields__", {})

@@ -184,7 +184,6 @@ class RunTelemetry:
         self.failed: str | None = None
         self.sent = 0  # rows the sender sent (known once it has ended)
         self.sender_cpu_s = 0.0  # the sender process's CPU time (s), once it has ended
-        self.monitor_cpu_s = 0.0  # the rounds' CPU time on the loop's thread (s)
         self._rows_total = 0
         self._next_round_s = math.inf  # perf_counter time of the next round (tick); set by start
         self._lock = threading.Lock()  # the round: the loop's tick, or the end of the run
@@ -224,9 +223,7 @@ class RunTelemetry:
         Never raises."""
         if self.shared is None or self.failed is not None:
             return
-        cpu0 = time.thread_time()
         self._safe_round()
-        self.monitor_cpu_s += time.thread_time() - cpu0
         self._next_round_s = time.perf_counter() + self.flush_s
 
     #: real time: a round (tens of µs, more on a loaded machine) only in a cycle that has at least
@@ -244,9 +241,7 @@ class RunTelemetry:
         if due is not None and due - now < self.ROUND_MIN_S:
             return  # too close to the next tick: a later cycle
         self._next_round_s = now + self.flush_s
-        cpu0 = time.thread_time()
         self._safe_round()
-        self.monitor_cpu_s += time.thread_time() - cpu0
 
     def _safe_round(self) -> None:
         try:

@@ -282,7 +282,7 @@ def test_the_loops_tick_runs_a_round_every_flush_and_never_close_before_a_tick()
     tel = RunTelemetry.__new__(RunTelemetry)
     rounds: list[float] = []
     tel._round = lambda: rounds.append(time.perf_counter())  # type: ignore[method-assign]
-    tel.flush_s, tel.monitor_cpu_s, tel.failed = 0.05, 0.0, None
+    tel.flush_s, tel.failed = 0.05, None
     next_tick = [None]
 
     class Cycle:
